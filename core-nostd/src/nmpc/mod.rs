@@ -1,0 +1,1 @@
+//! Nonlinear model-predictive control of a differential-drive robot (in progress).

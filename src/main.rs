@@ -1,0 +1,2 @@
+//! `subtrack`: the command-line front end. Argument parsing and dispatch only.
+fn main() {}
