@@ -31,10 +31,10 @@ pub struct Intrinsics {
 impl Intrinsics {
     /// Checks that focal lengths are positive and the principal point is finite.
     pub fn validate(&self) -> Result<(), CoreError> {
-        if !(finite(self.fx, "fx")? > 0.0) {
+        if finite(self.fx, "fx")? <= 0.0 {
             return Err(CoreError::InvalidParameter("fx"));
         }
-        if !(finite(self.fy, "fy")? > 0.0) {
+        if finite(self.fy, "fy")? <= 0.0 {
             return Err(CoreError::InvalidParameter("fy"));
         }
         finite(self.cx, "cx")?;
@@ -124,7 +124,9 @@ impl SensorRig {
         c.validate()?;
         let k = &self.intrinsics;
         let xn = (c.u - k.cx) / k.fx;
-        Ok(wrap_angle(-libm::atanf(xn) + self.camera.yaw + self.lidar.yaw))
+        Ok(wrap_angle(
+            -libm::atanf(xn) + self.camera.yaw + self.lidar.yaw,
+        ))
     }
 
     /// Elevation of an image centroid's ray above the camera's horizontal plane, radians.
@@ -159,7 +161,10 @@ impl SensorRig {
     pub fn lidar_to_world(&self, c: &LidarCentroid, pose: &Pose2) -> Result<Point3, CoreError> {
         c.validate()?;
         pose.validate()?;
-        Ok(robot_to_world(self.lidar_to_robot(Point3::new(c.x, c.y, c.z)), pose))
+        Ok(robot_to_world(
+            self.lidar_to_robot(Point3::new(c.x, c.y, c.z)),
+            pose,
+        ))
     }
 }
 
@@ -182,20 +187,40 @@ pub fn bearing_to(p: Point2, pose: &Pose2) -> f32 {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use core::f32::consts::{FRAC_PI_2, PI};
 
     fn rig() -> SensorRig {
         SensorRig {
-            intrinsics: Intrinsics { fx: 640.0, fy: 640.0, cx: 640.0, cy: 360.0, width: 1280, height: 720 },
-            camera: CameraMount { translation: Point3::new(0.0, 0.0, -0.08), yaw: 0.0 },
-            lidar: LidarMount { translation: Point3::new(0.1, 0.0, 0.5), yaw: 0.0 },
+            intrinsics: Intrinsics {
+                fx: 640.0,
+                fy: 640.0,
+                cx: 640.0,
+                cy: 360.0,
+                width: 1280,
+                height: 720,
+            },
+            camera: CameraMount {
+                translation: Point3::new(0.0, 0.0, -0.08),
+                yaw: 0.0,
+            },
+            lidar: LidarMount {
+                translation: Point3::new(0.1, 0.0, 0.5),
+                yaw: 0.0,
+            },
         }
     }
 
     fn centroid(u: f32, v: f32) -> ImageCentroid {
-        ImageCentroid { u, v, freq_hz: 10.0, pixels: 10, events: 100 }
+        ImageCentroid {
+            u,
+            v,
+            freq_hz: 10.0,
+            pixels: 10,
+            events: 100,
+        }
     }
 
     #[test]
@@ -216,7 +241,12 @@ mod tests {
         let r = rig();
         // A point 3 m ahead, 1 m left of the camera centre, in the lidar frame.
         let cam = r.camera.translation;
-        let p = LidarCentroid { x: 3.0 + cam.x, y: 1.0 + cam.y, z: 0.2, points: 5 };
+        let p = LidarCentroid {
+            x: 3.0 + cam.x,
+            y: 1.0 + cam.y,
+            z: 0.2,
+            points: 5,
+        };
         let u = r.intrinsics.cx - r.intrinsics.fx * (1.0 / 3.0);
         let bi = r.image_bearing(&centroid(u, 300.0)).unwrap();
         let bl = r.lidar_bearing_from_camera(&p).unwrap();
@@ -227,16 +257,29 @@ mod tests {
     fn lidar_yaw_offset_rotates_bearings() {
         let mut r = rig();
         r.lidar.yaw = PI; // Ouster os_lidar frame: x towards the connector.
-        let behind_in_lidar = LidarCentroid { x: -2.0, y: 0.0, z: 0.0, points: 1 };
+        let behind_in_lidar = LidarCentroid {
+            x: -2.0,
+            y: 0.0,
+            z: 0.0,
+            points: 1,
+        };
         let b = r.lidar_bearing(&behind_in_lidar).unwrap();
         assert!(b.abs() < 1e-5, "{b}");
     }
 
     #[test]
     fn paper_transform_to_world() {
-        let r = SensorRig { lidar: LidarMount::default(), ..rig() };
+        let r = SensorRig {
+            lidar: LidarMount::default(),
+            ..rig()
+        };
         let pose = Pose2::new(10.0, 5.0, FRAC_PI_2);
-        let c = LidarCentroid { x: 2.0, y: 0.0, z: 1.2, points: 1 };
+        let c = LidarCentroid {
+            x: 2.0,
+            y: 0.0,
+            z: 1.2,
+            points: 1,
+        };
         let w = r.lidar_to_world(&c, &pose).unwrap();
         assert!((w.x - 10.0).abs() < 1e-5 && (w.y - 7.0).abs() < 1e-5);
         assert_eq!(w.z, 1.2);
@@ -255,9 +298,18 @@ mod tests {
     #[test]
     fn non_finite_input_is_rejected() {
         let r = rig();
-        assert_eq!(r.image_bearing(&centroid(f32::NAN, 1.0)), Err(CoreError::NonFinite("image centroid u")));
-        let c = LidarCentroid { z: f32::INFINITY, ..Default::default() };
-        assert_eq!(r.lidar_bearing(&c), Err(CoreError::NonFinite("lidar centroid z")));
+        assert_eq!(
+            r.image_bearing(&centroid(f32::NAN, 1.0)),
+            Err(CoreError::NonFinite("image centroid u"))
+        );
+        let c = LidarCentroid {
+            z: f32::INFINITY,
+            ..Default::default()
+        };
+        assert_eq!(
+            r.lidar_bearing(&c),
+            Err(CoreError::NonFinite("lidar centroid z"))
+        );
         let mut bad = r;
         bad.intrinsics.fx = 0.0;
         assert_eq!(bad.validate(), Err(CoreError::InvalidParameter("fx")));

@@ -1,0 +1,463 @@
+//! The four-case reference logic of the paper: what the robot should aim for, given
+//! which sensors see the person this cycle, always keeping the standoff distance.
+//!
+//! | sensors this cycle | reference |
+//! |---|---|
+//! | camera and LiDAR (a fused pair) | position: a point on the robot–person line, `standoff` short of the person, facing them |
+//! | camera only | bearing: a point ahead along the camera's bearing, short of the last known range minus the standoff |
+//! | LiDAR only (the track's gated cluster) | turn towards it in place, backing off if closer than the standoff |
+//! | neither | follow the track's prediction while it coasts, then hold the pose where the person was lost |
+
+use crate::error::{CoreError, finite};
+use crate::frames::bearing_to;
+use crate::types::{Point2, Point3, Pose2, wrap_angle};
+
+/// What the sensors delivered about the person this cycle, in the world frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Observation {
+    /// An event cluster paired with a LiDAR cluster: the person's position.
+    Both {
+        /// Person position (world frame, metres).
+        person: Point3,
+    },
+    /// Only the event camera sees a blinking cluster: its bearing, no range.
+    CameraOnly {
+        /// Bearing from the robot's forward axis, radians, counter-clockwise.
+        bearing: f32,
+    },
+    /// Only the LiDAR sees the person (a reflective cluster the track accepted).
+    LidarOnly {
+        /// Person position (world frame, metres).
+        person: Point3,
+    },
+    /// Neither sensor sees the person.
+    None,
+}
+
+/// Which of the four cases produced a reference.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Case {
+    /// Both sensors: position reference.
+    Both,
+    /// Camera only: bearing reference at a point ahead.
+    CameraOnly,
+    /// LiDAR only: turn towards the person.
+    LidarOnly,
+    /// Neither: hold position (or follow the coasting track).
+    Hold,
+}
+
+/// Where the person is expected to be over the horizon: constant velocity from now.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct PersonPrediction {
+    /// Position now (world frame, metres).
+    pub position: Point2,
+    /// Velocity (world frame, m/s).
+    pub velocity: Point2,
+}
+
+impl PersonPrediction {
+    /// Predicted position `dt` seconds from now.
+    pub fn at(&self, dt: f32) -> Point2 {
+        self.position + self.velocity.scale(dt)
+    }
+}
+
+/// The reference handed to the NMPC.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Reference {
+    /// Which case produced it.
+    pub case: Case,
+    /// True when the person was not seen this cycle and the track's prediction was used.
+    pub predicted: bool,
+    /// The pose the robot should reach (world frame).
+    pub goal: Pose2,
+    /// The person's predicted motion, for the standoff constraint; `None` when unknown.
+    pub person: Option<PersonPrediction>,
+    /// The distance to keep from the person, metres.
+    pub standoff: f32,
+}
+
+/// A person estimate from the track, as the reference logic needs it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PersonEstimate {
+    /// Position (world frame).
+    pub position: Point2,
+    /// Velocity (world frame).
+    pub velocity: Point2,
+    /// True while the track is predicting without a fresh measurement.
+    pub coasting: bool,
+}
+
+/// Parameters of the reference logic.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ReferenceParams {
+    /// Distance to keep from the person, metres (default 1.5).
+    pub standoff: f32,
+    /// How far ahead along the bearing a camera-only reference is placed when the
+    /// range is unknown, metres (default 0.5).
+    pub camera_only_step: f32,
+}
+
+impl Default for ReferenceParams {
+    fn default() -> Self {
+        Self {
+            standoff: 1.5,
+            camera_only_step: 0.5,
+        }
+    }
+}
+
+impl ReferenceParams {
+    /// Checks that the distances are positive and finite.
+    pub fn validate(&self) -> Result<(), CoreError> {
+        if finite(self.standoff, "standoff")? <= 0.0 {
+            return Err(CoreError::InvalidParameter("standoff"));
+        }
+        if finite(self.camera_only_step, "camera_only_step")? < 0.0 {
+            return Err(CoreError::InvalidParameter("camera_only_step"));
+        }
+        Ok(())
+    }
+}
+
+/// The reference logic, with the one piece of state it needs: the pose latched when
+/// the person was lost, so "hold" does not creep with the robot.
+#[derive(Debug, Clone)]
+pub struct ReferenceLogic {
+    params: ReferenceParams,
+    hold: Option<Pose2>,
+}
+
+/// The point `standoff` short of `person` on the line from `robot` to `person`,
+/// facing the person. When the two coincide, the robot keeps its heading and backs
+/// off along it.
+fn standoff_goal(robot: &Pose2, person: Point2, standoff: f32) -> Pose2 {
+    let d = person - robot.position();
+    let r = d.norm();
+    let (dir, yaw) = if r > 1e-3 {
+        (d.scale(1.0 / r), libm::atan2f(d.y, d.x))
+    } else {
+        let (s, c) = libm::sincosf(robot.yaw);
+        (Point2::new(c, s), robot.yaw)
+    };
+    let p = person - dir.scale(standoff);
+    Pose2::new(p.x, p.y, yaw)
+}
+
+impl ReferenceLogic {
+    /// A reference logic with validated parameters.
+    pub fn new(params: ReferenceParams) -> Result<Self, CoreError> {
+        params.validate()?;
+        Ok(Self { params, hold: None })
+    }
+
+    /// The parameters in use.
+    pub fn params(&self) -> &ReferenceParams {
+        &self.params
+    }
+
+    /// The reference for this cycle, from the robot pose, this cycle's observation
+    /// and the track's estimate of the person (if it has one).
+    pub fn update(
+        &mut self,
+        robot: &Pose2,
+        obs: &Observation,
+        track: Option<&PersonEstimate>,
+    ) -> Result<Reference, CoreError> {
+        robot.validate()?;
+        let standoff = self.params.standoff;
+        let prediction = |p: Point2| {
+            let velocity = track.map(|t| t.velocity).unwrap_or_default();
+            PersonPrediction {
+                position: p,
+                velocity,
+            }
+        };
+        if track.is_some_and(|t| !t.position.is_finite() || !t.velocity.is_finite()) {
+            return Err(CoreError::NonFinite("track estimate"));
+        }
+        let reference = match *obs {
+            Observation::Both { person } => {
+                check_point(person, "person position")?;
+                // The track's filtered position is steadier than one fused pair.
+                let p = track
+                    .filter(|t| !t.coasting)
+                    .map_or(person.xy(), |t| t.position);
+                Reference {
+                    case: Case::Both,
+                    predicted: false,
+                    goal: standoff_goal(robot, p, standoff),
+                    person: Some(prediction(p)),
+                    standoff,
+                }
+            }
+            Observation::CameraOnly { bearing } => {
+                finite(bearing, "camera bearing")?;
+                let heading = wrap_angle(robot.yaw + bearing);
+                let (s, c) = libm::sincosf(heading);
+                // The last known range bounds how far ahead the point may go.
+                let step = match track {
+                    Some(t) => {
+                        let r = t.position.distance(robot.position());
+                        (r - standoff).clamp(0.0, self.params.camera_only_step)
+                    }
+                    None => self.params.camera_only_step,
+                };
+                Reference {
+                    case: Case::CameraOnly,
+                    predicted: false,
+                    goal: Pose2::new(robot.x + c * step, robot.y + s * step, heading),
+                    person: track.map(|t| PersonPrediction {
+                        position: t.position,
+                        velocity: t.velocity,
+                    }),
+                    standoff,
+                }
+            }
+            Observation::LidarOnly { person } => {
+                check_point(person, "person position")?;
+                let p = person.xy();
+                let yaw = wrap_angle(robot.yaw + bearing_to(p, robot));
+                let goal = if p.distance(robot.position()) < standoff {
+                    standoff_goal(robot, p, standoff)
+                } else {
+                    Pose2::new(robot.x, robot.y, yaw)
+                };
+                Reference {
+                    case: Case::LidarOnly,
+                    predicted: false,
+                    goal,
+                    person: Some(prediction(p)),
+                    standoff,
+                }
+            }
+            Observation::None => match track {
+                Some(t) => Reference {
+                    case: Case::Hold,
+                    predicted: true,
+                    goal: standoff_goal(robot, t.position, standoff),
+                    person: Some(PersonPrediction {
+                        position: t.position,
+                        velocity: t.velocity,
+                    }),
+                    standoff,
+                },
+                None => {
+                    let hold = *self.hold.get_or_insert(*robot);
+                    return Ok(Reference {
+                        case: Case::Hold,
+                        predicted: false,
+                        goal: hold,
+                        person: None,
+                        standoff,
+                    });
+                }
+            },
+        };
+        self.hold = None;
+        Ok(reference)
+    }
+}
+
+fn check_point(p: Point3, what: &'static str) -> Result<(), CoreError> {
+    if p.x.is_finite() && p.y.is_finite() && p.z.is_finite() {
+        Ok(())
+    } else {
+        Err(CoreError::NonFinite(what))
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use core::f32::consts::{FRAC_PI_2, PI};
+
+    fn logic() -> ReferenceLogic {
+        ReferenceLogic::new(ReferenceParams::default()).unwrap()
+    }
+
+    fn est(x: f32, y: f32) -> PersonEstimate {
+        PersonEstimate {
+            position: Point2::new(x, y),
+            velocity: Point2::new(0.5, 0.0),
+            coasting: false,
+        }
+    }
+
+    #[test]
+    fn both_sensors_give_a_position_reference_at_the_standoff() {
+        let robot = Pose2::new(0.0, 0.0, 0.0);
+        let r = logic()
+            .update(
+                &robot,
+                &Observation::Both {
+                    person: Point3::new(4.0, 3.0, 1.2),
+                },
+                None,
+            )
+            .unwrap();
+        assert_eq!(r.case, Case::Both);
+        assert!((r.goal.position().distance(Point2::new(4.0, 3.0)) - 1.5).abs() < 1e-5);
+        // On the robot–person line, facing the person.
+        assert!(
+            (r.goal.x - 4.0 * 3.5 / 5.0).abs() < 1e-5 && (r.goal.y - 3.0 * 3.5 / 5.0).abs() < 1e-5
+        );
+        assert!((r.goal.yaw - libm::atan2f(3.0, 4.0)).abs() < 1e-6);
+        assert_eq!(r.person.unwrap().position, Point2::new(4.0, 3.0));
+    }
+
+    #[test]
+    fn a_person_closer_than_the_standoff_makes_the_robot_back_off() {
+        let robot = Pose2::new(0.0, 0.0, 0.0);
+        for obs in [
+            Observation::Both {
+                person: Point3::new(0.5, 0.0, 1.2),
+            },
+            Observation::LidarOnly {
+                person: Point3::new(0.5, 0.0, 1.2),
+            },
+        ] {
+            let r = logic().update(&robot, &obs, None).unwrap();
+            assert!((r.goal.x + 1.0).abs() < 1e-5, "{r:?}");
+            assert!((r.goal.position().distance(Point2::new(0.5, 0.0)) - 1.5).abs() < 1e-5);
+        }
+    }
+
+    #[test]
+    fn camera_only_gives_a_bearing_reference_short_of_the_known_range() {
+        let robot = Pose2::new(1.0, 1.0, FRAC_PI_2);
+        let obs = Observation::CameraOnly { bearing: -0.3 };
+        let r = logic().update(&robot, &obs, None).unwrap();
+        assert_eq!(r.case, Case::CameraOnly);
+        assert!((r.goal.yaw - (FRAC_PI_2 - 0.3)).abs() < 1e-6);
+        assert!((r.goal.position().distance(robot.position()) - 0.5).abs() < 1e-5);
+        assert!(r.person.is_none());
+        // The track says the person is 1.7 m away: step only 0.2 m.
+        let t = est(1.0, 2.7);
+        let r = logic().update(&robot, &obs, Some(&t)).unwrap();
+        assert!((r.goal.position().distance(robot.position()) - 0.2).abs() < 1e-5);
+        // Closer than the standoff: no step at all.
+        let t = est(1.0, 2.0);
+        let r = logic().update(&robot, &obs, Some(&t)).unwrap();
+        assert!(r.goal.position().distance(robot.position()) < 1e-6);
+    }
+
+    #[test]
+    fn lidar_only_turns_in_place_even_towards_a_target_behind() {
+        let robot = Pose2::new(2.0, 0.0, 0.0);
+        let r = logic()
+            .update(
+                &robot,
+                &Observation::LidarOnly {
+                    person: Point3::new(-2.0, 0.0, 1.0),
+                },
+                None,
+            )
+            .unwrap();
+        assert_eq!(r.case, Case::LidarOnly);
+        assert_eq!(r.goal.position(), robot.position());
+        assert!((r.goal.yaw.abs() - PI).abs() < 1e-5);
+    }
+
+    #[test]
+    fn neither_follows_a_coasting_track_then_holds_a_latched_pose() {
+        let mut l = logic();
+        let robot = Pose2::new(0.0, 0.0, 0.3);
+        let mut t = est(5.0, 0.0);
+        t.coasting = true;
+        let r = l.update(&robot, &Observation::None, Some(&t)).unwrap();
+        assert_eq!((r.case, r.predicted), (Case::Hold, true));
+        assert!((r.goal.x - 3.5).abs() < 1e-5);
+        let r1 = l.update(&robot, &Observation::None, None).unwrap();
+        assert_eq!((r1.case, r1.predicted, r1.goal), (Case::Hold, false, robot));
+        // The robot drifts; the hold pose stays where the person was lost.
+        let r2 = l
+            .update(&Pose2::new(0.2, 0.1, 0.4), &Observation::None, None)
+            .unwrap();
+        assert_eq!(r2.goal, robot);
+        // Seeing the person again releases the hold.
+        l.update(
+            &robot,
+            &Observation::LidarOnly {
+                person: Point3::new(3.0, 0.0, 1.0),
+            },
+            None,
+        )
+        .unwrap();
+        let moved = Pose2::new(1.0, 0.0, 0.0);
+        assert_eq!(
+            l.update(&moved, &Observation::None, None).unwrap().goal,
+            moved
+        );
+    }
+
+    #[test]
+    fn every_case_keeps_the_standoff() {
+        let mut l = logic();
+        for k in 0..64 {
+            let a = k as f32 * 0.1;
+            let robot = Pose2::new(libm::cosf(a), libm::sinf(2.0 * a), a);
+            let p = Point3::new(libm::cosf(3.0 * a) * 4.0, libm::sinf(a) * 4.0, 1.0);
+            for obs in [
+                Observation::Both { person: p },
+                Observation::LidarOnly { person: p },
+            ] {
+                let r = l.update(&robot, &obs, None).unwrap();
+                let d = r.goal.position().distance(p.xy());
+                assert!(
+                    d >= 1.5 - 1e-4 || r.goal.position() == robot.position(),
+                    "{d} {r:?}"
+                );
+            }
+            let t = est(p.x, p.y);
+            let r = l
+                .update(&robot, &Observation::CameraOnly { bearing: 0.0 }, Some(&t))
+                .unwrap();
+            let before = robot.position().distance(p.xy());
+            let after = r.goal.position().distance(p.xy());
+            assert!(
+                after >= 1.5 - 1e-4 || after >= before - 1e-4,
+                "{after} {before}"
+            );
+        }
+    }
+
+    #[test]
+    fn non_finite_input_is_rejected_not_propagated() {
+        let mut l = logic();
+        let robot = Pose2::new(0.0, 0.0, 0.0);
+        let nan = Point3::new(f32::NAN, 0.0, 0.0);
+        assert_eq!(
+            l.update(&robot, &Observation::Both { person: nan }, None),
+            Err(CoreError::NonFinite("person position"))
+        );
+        assert_eq!(
+            l.update(
+                &robot,
+                &Observation::CameraOnly {
+                    bearing: f32::INFINITY
+                },
+                None
+            ),
+            Err(CoreError::NonFinite("camera bearing"))
+        );
+        assert_eq!(
+            l.update(&Pose2::new(f32::NAN, 0.0, 0.0), &Observation::None, None),
+            Err(CoreError::NonFinite("pose x"))
+        );
+        let bad = est(f32::NAN, 0.0);
+        assert_eq!(
+            l.update(&robot, &Observation::None, Some(&bad)),
+            Err(CoreError::NonFinite("track estimate"))
+        );
+        assert!(
+            ReferenceLogic::new(ReferenceParams {
+                standoff: 0.0,
+                ..Default::default()
+            })
+            .is_err()
+        );
+    }
+}

@@ -169,6 +169,7 @@ pub fn wrap_angle(a: f32) -> f32 {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use core::f32::consts::PI;
@@ -187,7 +188,10 @@ mod tests {
 
     #[test]
     fn validation_names_the_field() {
-        let c = LidarCentroid { x: f32::NAN, ..Default::default() };
+        let c = LidarCentroid {
+            x: f32::NAN,
+            ..Default::default()
+        };
         assert_eq!(c.validate(), Err(CoreError::NonFinite("lidar centroid x")));
         let p = Pose2::new(0.0, f32::INFINITY, 0.0);
         assert_eq!(p.validate(), Err(CoreError::NonFinite("pose y")));
