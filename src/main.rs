@@ -1,2 +1,43 @@
-//! `subtrack`: the command-line front end. Argument parsing and dispatch only.
-fn main() {}
+//! `subtrack`: the command-line front end. Argument parsing and dispatch only; every
+//! job lives in a library crate.
+
+mod cmd;
+
+use clap::{Parser, Subcommand};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use subtrack_config::RobotConfig;
+
+/// Find and follow a person in a mine by fusing an event camera with a LiDAR.
+#[derive(Debug, Parser)]
+#[command(name = "subtrack", version, about)]
+struct Cli {
+    /// Robot configuration (TOML); the built-in defaults describe the paper's robot.
+    #[arg(long, global = true, value_name = "FILE")]
+    config: Option<PathBuf>,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Check a configuration or print the defaults.
+    #[command(subcommand)]
+    Config(cmd::config::Command),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = RobotConfig::load(cli.config.as_deref())
+        .map_err(anyhow::Error::from)
+        .and_then(|cfg| match cli.command {
+            Command::Config(c) => cmd::config::run(c, &cfg),
+        });
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("subtrack: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,3 +1,835 @@
 #![doc = include_str!("../README.md")]
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]
+
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+use subtrack_core::frames::{CameraMount, Intrinsics, LidarMount, SensorRig};
+use subtrack_core::reference::ReferenceParams;
+use subtrack_core::track::TrackParams;
+use subtrack_core::types::Point3;
+
+/// A configuration that could not be read or breaks a rule; names the file and key.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("cannot read config {path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// The TOML did not parse or named an unknown key (the message names it and its line).
+    #[error("config {path}: {message}")]
+    Parse {
+        /// The file (or `<string>`).
+        path: String,
+        /// The parser's message, with line, column and key.
+        message: String,
+    },
+    /// A key's value is outside its allowed range.
+    #[error("config key `{key}` = {value}: {rule}")]
+    OutOfRange {
+        /// Dotted key, e.g. `nmpc.v_max`.
+        key: &'static str,
+        /// The value found.
+        value: String,
+        /// The rule it breaks.
+        rule: &'static str,
+    },
+}
+
+/// The whole robot's configuration, one TOML file read by every command (`--config`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct RobotConfig {
+    /// The robot platform.
+    pub robot: Robot,
+    /// The event camera: intrinsics and mounting.
+    pub camera: Camera,
+    /// The LiDAR: mode, mounting and reflector detection.
+    pub lidar: Lidar,
+    /// Event-camera detection: frequency band, window, clustering.
+    pub events: Events,
+    /// Pairing and the reference logic.
+    pub fusion: Fusion,
+    /// The person's track.
+    pub track: Track,
+    /// The model-predictive controller.
+    pub nmpc: Nmpc,
+    /// The MAVLink link to the autopilot.
+    pub mavlink: Mavlink,
+    /// ROS 2 topic names in recorded logs.
+    pub topics: Topics,
+}
+
+/// The robot platform.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Robot {
+    /// Free-form name, for reports.
+    pub name: String,
+    /// Distance between left and right wheels, metres (skid-steer track width).
+    pub track_width: f32,
+}
+
+impl Default for Robot {
+    fn default() -> Self {
+        Self {
+            name: "Pioneer 3AT".into(),
+            track_width: 0.40,
+        }
+    }
+}
+
+/// A mounting: translation in metres and yaw in degrees.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct Mount {
+    /// Forward offset, metres.
+    pub x: f32,
+    /// Left offset, metres.
+    pub y: f32,
+    /// Up offset, metres.
+    pub z: f32,
+    /// Yaw, degrees, counter-clockwise.
+    pub yaw_deg: f32,
+}
+
+/// The event camera.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Camera {
+    /// Sensor width in pixels.
+    pub width: u16,
+    /// Sensor height in pixels.
+    pub height: u16,
+    /// Focal length along u, pixels.
+    pub fx: f32,
+    /// Focal length along v, pixels.
+    pub fy: f32,
+    /// Principal point column, pixels.
+    pub cx: f32,
+    /// Principal point row, pixels.
+    pub cy: f32,
+    /// The camera's optical centre relative to the LiDAR frame.
+    pub mount: Mount,
+}
+
+impl Default for Camera {
+    fn default() -> Self {
+        // Prophesee EVK4 (IMX636, 1280x720, 4.86 um pixels) behind an 8 mm lens.
+        Self {
+            width: 1280,
+            height: 720,
+            fx: 1646.0,
+            fy: 1646.0,
+            cx: 640.0,
+            cy: 360.0,
+            mount: Mount {
+                x: 0.0,
+                y: 0.0,
+                z: -0.08,
+                yaw_deg: 0.0,
+            },
+        }
+    }
+}
+
+/// Which point field marks a reflector.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ReflectorField {
+    /// Calibrated reflectivity (0–255), recommended for retro-reflectors.
+    Reflectivity,
+    /// Raw signal intensity (no fixed maximum).
+    Intensity,
+}
+
+/// Which clustering groups reflector points.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LidarClustering {
+    /// Euclidean (radius) clustering.
+    Euclidean,
+    /// K-means with m = n + 1 clusters (the paper's choice).
+    Kmeans,
+}
+
+/// The LiDAR.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Lidar {
+    /// Model name, for reports (e.g. `OS0-128`).
+    pub model: String,
+    /// Number of channels (beams).
+    pub channels: u16,
+    /// Columns per revolution (512, 1024 or 2048).
+    pub columns: u16,
+    /// Revolutions per second (10 or 20).
+    pub scan_hz: f32,
+    /// The LiDAR frame relative to the robot frame.
+    pub mount: Mount,
+    /// Which field marks a reflector.
+    pub reflector_field: ReflectorField,
+    /// Points at or above this value of `reflector_field` are kept.
+    pub reflector_threshold: f32,
+    /// Points nearer than this are dropped, metres (the robot's own body).
+    pub min_range: f32,
+    /// Points farther than this are dropped, metres.
+    pub max_range: f32,
+    /// Clustering of reflector points.
+    pub clustering: LidarClustering,
+    /// Neighbour radius of the Euclidean clustering, metres.
+    pub cluster_radius: f32,
+    /// Fewest points in a cluster.
+    pub min_cluster_points: u32,
+}
+
+impl Default for Lidar {
+    fn default() -> Self {
+        Self {
+            model: "OS0-128".into(),
+            channels: 128,
+            columns: 1024,
+            scan_hz: 10.0,
+            mount: Mount {
+                x: 0.0,
+                y: 0.0,
+                z: 0.55,
+                yaw_deg: 0.0,
+            },
+            reflector_field: ReflectorField::Reflectivity,
+            reflector_threshold: 200.0,
+            min_range: 0.5,
+            max_range: 40.0,
+            clustering: LidarClustering::Euclidean,
+            cluster_radius: 0.3,
+            min_cluster_points: 3,
+        }
+    }
+}
+
+/// Event-camera detection.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Events {
+    /// Pass band of blink frequencies, hertz, `[low, high]`.
+    pub band_hz: [f32; 2],
+    /// Clustering window, milliseconds (default one LiDAR revolution).
+    pub window_ms: f32,
+    /// Relative frequency difference under which neighbouring pixels join a cluster.
+    pub freq_tolerance: f32,
+    /// Fewest pixels in a cluster.
+    pub min_pixels: u32,
+}
+
+impl Default for Events {
+    fn default() -> Self {
+        Self {
+            band_hz: [8.0, 12.0],
+            window_ms: 100.0,
+            freq_tolerance: 0.1,
+            min_pixels: 4,
+        }
+    }
+}
+
+/// Pairing and the reference logic.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Fusion {
+    /// Largest bearing difference of an accepted pair, degrees.
+    pub pairing_gate_deg: f32,
+    /// Distance kept from the person, metres.
+    pub standoff: f32,
+    /// Step along the bearing of a camera-only reference when range is unknown, metres.
+    pub camera_only_step: f32,
+    /// Largest time between an event window and a LiDAR scan that are fused, ms.
+    pub max_sync_ms: f32,
+}
+
+impl Default for Fusion {
+    fn default() -> Self {
+        Self {
+            pairing_gate_deg: 5.0,
+            standoff: 1.5,
+            camera_only_step: 0.5,
+            max_sync_ms: 100.0,
+        }
+    }
+}
+
+/// The person's track.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Track {
+    /// Standard deviation of the person's acceleration, m/s².
+    pub accel_noise: f32,
+    /// Standard deviation of a position measurement, metres.
+    pub meas_sigma: f32,
+    /// Gate on the squared Mahalanobis distance (9.21: 99 % for 2 dof).
+    pub gate_chi2: f32,
+    /// Detections before the track is confirmed.
+    pub confirm_hits: u8,
+    /// Seconds the track coasts on its prediction without a detection.
+    pub coast_timeout_s: f32,
+    /// Fastest believed person speed, m/s.
+    pub max_speed: f32,
+}
+
+impl Default for Track {
+    fn default() -> Self {
+        let d = TrackParams::default();
+        Self {
+            accel_noise: d.accel_noise,
+            meas_sigma: d.meas_sigma,
+            gate_chi2: d.gate_chi2,
+            confirm_hits: d.confirm_hits,
+            coast_timeout_s: d.coast_timeout_us as f32 * 1e-6,
+            max_speed: d.max_speed,
+        }
+    }
+}
+
+/// The model-predictive controller.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Nmpc {
+    /// Control step, seconds.
+    pub dt: f32,
+    /// Horizon, seconds (a multiple of `dt`; built-in horizons are 20, 40 and 60 steps).
+    pub horizon_s: f32,
+    /// Weight on position error.
+    pub w_position: f32,
+    /// Weight on heading error.
+    pub w_heading: f32,
+    /// Multiplier of the stage weights at the end of the horizon.
+    pub w_terminal: f32,
+    /// Weight on linear velocity.
+    pub w_v: f32,
+    /// Weight on angular velocity.
+    pub w_omega: f32,
+    /// Weight on the change of linear velocity per step.
+    pub w_dv: f32,
+    /// Weight on the change of angular velocity per step.
+    pub w_domega: f32,
+    /// Slowest (most negative: reversing) linear velocity, m/s.
+    pub v_min: f32,
+    /// Fastest linear velocity, m/s.
+    pub v_max: f32,
+    /// Largest angular velocity magnitude, rad/s.
+    pub omega_max: f32,
+    /// Largest change of linear velocity per step, m/s.
+    pub dv_max: f32,
+    /// Largest change of angular velocity per step, rad/s.
+    pub domega_max: f32,
+    /// Iteration cap of one solve.
+    pub max_iterations: u32,
+}
+
+impl Default for Nmpc {
+    fn default() -> Self {
+        Self {
+            dt: 0.05,
+            horizon_s: 2.0,
+            w_position: 4.0,
+            w_heading: 1.0,
+            w_terminal: 5.0,
+            w_v: 0.05,
+            w_omega: 0.05,
+            w_dv: 1.0,
+            w_domega: 0.5,
+            v_min: -0.5,
+            v_max: 1.2,
+            omega_max: 1.5,
+            dv_max: 0.05,
+            domega_max: 0.15,
+            max_iterations: 20,
+        }
+    }
+}
+
+/// The MAVLink link to the autopilot.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Mavlink {
+    /// Where the autopilot is: `udpout:HOST:PORT`, `udpin:ADDR:PORT` or `serial:DEV:BAUD`.
+    pub url: String,
+    /// Our system id (1–255).
+    pub system_id: u8,
+    /// Our component id (191 = MAV_COMP_ID_ONBOARD_COMPUTER).
+    pub component_id: u8,
+    /// The autopilot's system id.
+    pub autopilot_system_id: u8,
+    /// The autopilot's component id (1 = MAV_COMP_ID_AUTOPILOT1).
+    pub autopilot_component_id: u8,
+    /// Setpoint stream rate, hertz (≥ 10).
+    pub setpoint_hz: f32,
+    /// Whether subtrack may arm the vehicle (never implicit).
+    pub arm: bool,
+    /// Autopilot heartbeat timeout, seconds.
+    pub heartbeat_timeout_s: f32,
+    /// Age past which perception counts as stale and the robot holds, seconds.
+    pub perception_stale_s: f32,
+    /// MAVLink 2 signing key as 64 hex characters; empty for no signing.
+    pub signing_key_hex: String,
+}
+
+impl Default for Mavlink {
+    fn default() -> Self {
+        Self {
+            url: "udpout:127.0.0.1:14540".into(),
+            system_id: 1,
+            component_id: 191,
+            autopilot_system_id: 1,
+            autopilot_component_id: 1,
+            setpoint_hz: 20.0,
+            arm: false,
+            heartbeat_timeout_s: 1.5,
+            perception_stale_s: 0.5,
+            signing_key_hex: String::new(),
+        }
+    }
+}
+
+/// ROS 2 topic names.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Topics {
+    /// `event_camera_msgs/msg/EventPacket` topic.
+    pub events: String,
+    /// `sensor_msgs/msg/PointCloud2` topic.
+    pub points: String,
+    /// `nav_msgs/msg/Odometry` topic.
+    pub odom: String,
+}
+
+impl Default for Topics {
+    fn default() -> Self {
+        Self {
+            events: "/event_camera/events".into(),
+            points: "/ouster/points".into(),
+            odom: "/odom".into(),
+        }
+    }
+}
+
+fn check(
+    ok: bool,
+    key: &'static str,
+    value: impl std::fmt::Display,
+    rule: &'static str,
+) -> Result<(), ConfigError> {
+    if ok {
+        Ok(())
+    } else {
+        Err(ConfigError::OutOfRange {
+            key,
+            value: value.to_string(),
+            rule,
+        })
+    }
+}
+
+fn positive(key: &'static str, v: f32) -> Result<(), ConfigError> {
+    check(
+        v.is_finite() && v > 0.0,
+        key,
+        v,
+        "must be a finite number > 0",
+    )
+}
+
+fn non_negative(key: &'static str, v: f32) -> Result<(), ConfigError> {
+    check(
+        v.is_finite() && v >= 0.0,
+        key,
+        v,
+        "must be a finite number >= 0",
+    )
+}
+
+fn finite(key: &'static str, v: f32) -> Result<(), ConfigError> {
+    check(v.is_finite(), key, v, "must be finite")
+}
+
+impl RobotConfig {
+    /// Reads and validates a TOML file.
+    pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::from_toml(&text, &path.display().to_string())
+    }
+
+    /// Parses and validates TOML text; `origin` names it in errors.
+    pub fn from_toml(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        let cfg: Self = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: origin.into(),
+            message: e.to_string(),
+        })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Reads `path` if given, else the built-in defaults (the paper's robot).
+    pub fn load(path: Option<&Path>) -> Result<Self, ConfigError> {
+        match path {
+            Some(p) => Self::from_file(p),
+            None => Ok(Self::default()),
+        }
+    }
+
+    /// The configuration as TOML text (what `subtrack config` would print).
+    pub fn to_toml(&self) -> Result<String, ConfigError> {
+        toml::to_string_pretty(self).map_err(|e| ConfigError::Parse {
+            path: "<serialise>".into(),
+            message: e.to_string(),
+        })
+    }
+
+    /// Checks every range rule; the error names the first key that breaks one.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        positive("robot.track_width", self.robot.track_width)?;
+        let c = &self.camera;
+        check(c.width > 0, "camera.width", c.width, "must be > 0")?;
+        check(c.height > 0, "camera.height", c.height, "must be > 0")?;
+        positive("camera.fx", c.fx)?;
+        positive("camera.fy", c.fy)?;
+        check(
+            c.cx.is_finite() && c.cx >= 0.0 && c.cx <= c.width as f32,
+            "camera.cx",
+            c.cx,
+            "must lie within the image width",
+        )?;
+        check(
+            c.cy.is_finite() && c.cy >= 0.0 && c.cy <= c.height as f32,
+            "camera.cy",
+            c.cy,
+            "must lie within the image height",
+        )?;
+        for (k, v) in [
+            ("camera.mount.x", c.mount.x),
+            ("camera.mount.y", c.mount.y),
+            ("camera.mount.z", c.mount.z),
+            ("camera.mount.yaw_deg", c.mount.yaw_deg),
+        ] {
+            finite(k, v)?;
+        }
+        let l = &self.lidar;
+        check(
+            [32, 64, 128].contains(&l.channels) || (1..=128).contains(&l.channels),
+            "lidar.channels",
+            l.channels,
+            "must be 1..=128",
+        )?;
+        check(
+            [512, 1024, 2048].contains(&l.columns),
+            "lidar.columns",
+            l.columns,
+            "must be 512, 1024 or 2048",
+        )?;
+        check(
+            l.scan_hz == 10.0 || l.scan_hz == 20.0,
+            "lidar.scan_hz",
+            l.scan_hz,
+            "must be 10 or 20 (Ouster modes)",
+        )?;
+        check(
+            !(l.columns == 2048 && l.scan_hz == 20.0),
+            "lidar.columns",
+            l.columns,
+            "2048 columns run at 10 Hz only",
+        )?;
+        for (k, v) in [
+            ("lidar.mount.x", l.mount.x),
+            ("lidar.mount.y", l.mount.y),
+            ("lidar.mount.z", l.mount.z),
+            ("lidar.mount.yaw_deg", l.mount.yaw_deg),
+        ] {
+            finite(k, v)?;
+        }
+        non_negative("lidar.reflector_threshold", l.reflector_threshold)?;
+        non_negative("lidar.min_range", l.min_range)?;
+        check(
+            l.max_range.is_finite() && l.max_range > l.min_range,
+            "lidar.max_range",
+            l.max_range,
+            "must be finite and > lidar.min_range",
+        )?;
+        positive("lidar.cluster_radius", l.cluster_radius)?;
+        check(
+            l.min_cluster_points >= 1,
+            "lidar.min_cluster_points",
+            l.min_cluster_points,
+            "must be >= 1",
+        )?;
+        let e = &self.events;
+        positive("events.band_hz", e.band_hz[0])?;
+        check(
+            e.band_hz[1].is_finite() && e.band_hz[1] > e.band_hz[0],
+            "events.band_hz",
+            format!("{:?}", e.band_hz),
+            "must be [low, high] with 0 < low < high",
+        )?;
+        positive("events.window_ms", e.window_ms)?;
+        check(
+            e.freq_tolerance.is_finite() && e.freq_tolerance > 0.0 && e.freq_tolerance < 1.0,
+            "events.freq_tolerance",
+            e.freq_tolerance,
+            "must be in (0, 1)",
+        )?;
+        check(
+            e.min_pixels >= 1,
+            "events.min_pixels",
+            e.min_pixels,
+            "must be >= 1",
+        )?;
+        let f = &self.fusion;
+        check(
+            f.pairing_gate_deg.is_finite()
+                && f.pairing_gate_deg > 0.0
+                && f.pairing_gate_deg <= 180.0,
+            "fusion.pairing_gate_deg",
+            f.pairing_gate_deg,
+            "must be in (0, 180]",
+        )?;
+        positive("fusion.standoff", f.standoff)?;
+        non_negative("fusion.camera_only_step", f.camera_only_step)?;
+        positive("fusion.max_sync_ms", f.max_sync_ms)?;
+        let t = &self.track;
+        positive("track.accel_noise", t.accel_noise)?;
+        positive("track.meas_sigma", t.meas_sigma)?;
+        positive("track.gate_chi2", t.gate_chi2)?;
+        check(
+            t.confirm_hits >= 1,
+            "track.confirm_hits",
+            t.confirm_hits,
+            "must be >= 1",
+        )?;
+        positive("track.coast_timeout_s", t.coast_timeout_s)?;
+        positive("track.max_speed", t.max_speed)?;
+        let n = &self.nmpc;
+        positive("nmpc.dt", n.dt)?;
+        positive("nmpc.horizon_s", n.horizon_s)?;
+        let steps = n.horizon_s / n.dt;
+        check(
+            (steps - steps.round()).abs() < 1e-3,
+            "nmpc.horizon_s",
+            n.horizon_s,
+            "must be a whole number of nmpc.dt steps",
+        )?;
+        for (k, v) in [
+            ("nmpc.w_position", n.w_position),
+            ("nmpc.w_heading", n.w_heading),
+            ("nmpc.w_terminal", n.w_terminal),
+            ("nmpc.w_v", n.w_v),
+            ("nmpc.w_omega", n.w_omega),
+            ("nmpc.w_dv", n.w_dv),
+            ("nmpc.w_domega", n.w_domega),
+        ] {
+            non_negative(k, v)?;
+        }
+        check(
+            n.v_min.is_finite() && n.v_min <= 0.0,
+            "nmpc.v_min",
+            n.v_min,
+            "must be finite and <= 0 (0 forbids reversing)",
+        )?;
+        positive("nmpc.v_max", n.v_max)?;
+        positive("nmpc.omega_max", n.omega_max)?;
+        positive("nmpc.dv_max", n.dv_max)?;
+        positive("nmpc.domega_max", n.domega_max)?;
+        check(
+            n.max_iterations >= 1,
+            "nmpc.max_iterations",
+            n.max_iterations,
+            "must be >= 1",
+        )?;
+        let m = &self.mavlink;
+        let scheme_ok = ["udpout:", "udpin:", "serial:"]
+            .iter()
+            .any(|s| m.url.starts_with(s));
+        check(
+            scheme_ok,
+            "mavlink.url",
+            &m.url,
+            "must start with udpout:, udpin: or serial:",
+        )?;
+        check(
+            m.system_id >= 1,
+            "mavlink.system_id",
+            m.system_id,
+            "must be 1..=255",
+        )?;
+        check(
+            m.component_id >= 1,
+            "mavlink.component_id",
+            m.component_id,
+            "must be 1..=255",
+        )?;
+        check(
+            m.autopilot_system_id >= 1,
+            "mavlink.autopilot_system_id",
+            m.autopilot_system_id,
+            "must be 1..=255",
+        )?;
+        check(
+            m.setpoint_hz.is_finite() && m.setpoint_hz >= 10.0,
+            "mavlink.setpoint_hz",
+            m.setpoint_hz,
+            "must be >= 10 (PX4 needs > 2 Hz; the bridge streams at >= 10)",
+        )?;
+        positive("mavlink.heartbeat_timeout_s", m.heartbeat_timeout_s)?;
+        positive("mavlink.perception_stale_s", m.perception_stale_s)?;
+        let key_ok = m.signing_key_hex.is_empty()
+            || (m.signing_key_hex.len() == 64
+                && m.signing_key_hex.bytes().all(|b| b.is_ascii_hexdigit()));
+        check(
+            key_ok,
+            "mavlink.signing_key_hex",
+            "<hidden>",
+            "must be empty or 64 hex characters (a 32-byte key)",
+        )?;
+        for (k, v) in [
+            ("topics.events", &self.topics.events),
+            ("topics.points", &self.topics.points),
+            ("topics.odom", &self.topics.odom),
+        ] {
+            check(
+                v.starts_with('/'),
+                k,
+                v,
+                "must be an absolute ROS topic name starting with '/'",
+            )?;
+        }
+        Ok(())
+    }
+
+    /// The sensor head as the core needs it.
+    pub fn sensor_rig(&self) -> SensorRig {
+        let c = &self.camera;
+        let l = &self.lidar;
+        SensorRig {
+            intrinsics: Intrinsics {
+                fx: c.fx,
+                fy: c.fy,
+                cx: c.cx,
+                cy: c.cy,
+                width: c.width,
+                height: c.height,
+            },
+            camera: CameraMount {
+                translation: Point3::new(c.mount.x, c.mount.y, c.mount.z),
+                yaw: c.mount.yaw_deg.to_radians(),
+            },
+            lidar: LidarMount {
+                translation: Point3::new(l.mount.x, l.mount.y, l.mount.z),
+                yaw: l.mount.yaw_deg.to_radians(),
+            },
+        }
+    }
+
+    /// The track's parameters as the core needs them.
+    pub fn track_params(&self) -> TrackParams {
+        let t = &self.track;
+        TrackParams {
+            accel_noise: t.accel_noise,
+            meas_sigma: t.meas_sigma,
+            gate_chi2: t.gate_chi2,
+            confirm_hits: t.confirm_hits,
+            coast_timeout_us: (t.coast_timeout_s as f64 * 1e6) as u64,
+            max_speed: t.max_speed,
+            ..TrackParams::default()
+        }
+    }
+
+    /// The reference logic's parameters as the core needs them.
+    pub fn reference_params(&self) -> ReferenceParams {
+        ReferenceParams {
+            standoff: self.fusion.standoff,
+            camera_only_step: self.fusion.camera_only_step,
+        }
+    }
+
+    /// The pairing gate in radians.
+    pub fn pairing_gate(&self) -> f32 {
+        self.fusion.pairing_gate_deg.to_radians()
+    }
+
+    /// NMPC horizon in steps.
+    pub fn nmpc_steps(&self) -> usize {
+        (self.nmpc.horizon_s / self.nmpc.dt).round() as usize
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::panic)]
+mod tests {
+    use super::*;
+
+    const EXAMPLE: &str = include_str!("../pioneer3at-os0-evk4.toml");
+
+    #[test]
+    fn the_example_config_is_valid_and_core_accepts_it() {
+        let cfg = RobotConfig::from_toml(EXAMPLE, "example").unwrap();
+        assert_eq!(cfg.lidar.channels, 128);
+        assert_eq!(cfg.lidar.columns, 1024);
+        assert_eq!(cfg.camera.width, 1280);
+        cfg.sensor_rig().validate().unwrap();
+        cfg.track_params().validate().unwrap();
+        cfg.reference_params().validate().unwrap();
+        assert_eq!(cfg.nmpc_steps(), 40);
+    }
+
+    #[test]
+    fn defaults_round_trip_through_toml() {
+        let d = RobotConfig::default();
+        d.validate().unwrap();
+        let back = RobotConfig::from_toml(&d.to_toml().unwrap(), "defaults").unwrap();
+        assert_eq!(back, d);
+    }
+
+    #[test]
+    fn an_unknown_key_is_an_error_that_names_it() {
+        let err = RobotConfig::from_toml("[nmpc]\nv_maximum = 2.0\n", "t.toml").unwrap_err();
+        let msg = err.to_string();
+        assert!(msg.contains("v_maximum") && msg.contains("t.toml"), "{msg}");
+        let err = RobotConfig::from_toml("[nmpcc]\n", "t.toml").unwrap_err();
+        assert!(err.to_string().contains("nmpcc"), "{err}");
+    }
+
+    #[test]
+    fn out_of_range_values_name_the_key() {
+        for (text, key) in [
+            ("[nmpc]\nv_max = -1.0\n", "nmpc.v_max"),
+            ("[fusion]\nstandoff = 0.0\n", "fusion.standoff"),
+            ("[lidar]\nscan_hz = 15.0\n", "lidar.scan_hz"),
+            ("[lidar]\ncolumns = 2048\nscan_hz = 20.0\n", "lidar.columns"),
+            ("[events]\nband_hz = [12.0, 8.0]\n", "events.band_hz"),
+            ("[nmpc]\nhorizon_s = 2.01\n", "nmpc.horizon_s"),
+            ("[mavlink]\nsetpoint_hz = 5.0\n", "mavlink.setpoint_hz"),
+            ("[mavlink]\nurl = \"tcp:1.2.3.4:5\"\n", "mavlink.url"),
+            (
+                "[mavlink]\nsigning_key_hex = \"abc\"\n",
+                "mavlink.signing_key_hex",
+            ),
+            ("[camera]\ncx = 5000.0\n", "camera.cx"),
+            ("[topics]\nodom = \"odom\"\n", "topics.odom"),
+        ] {
+            match RobotConfig::from_toml(text, "t.toml") {
+                Err(ConfigError::OutOfRange { key: k, .. }) => assert_eq!(k, key, "{text}"),
+                other => panic!("{text}: expected {key} out of range, got {other:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn a_missing_file_names_the_path() {
+        let err = RobotConfig::from_file(Path::new("/nonexistent/robot.toml")).unwrap_err();
+        assert!(err.to_string().contains("/nonexistent/robot.toml"));
+    }
+}
