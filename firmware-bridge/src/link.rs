@@ -1,0 +1,965 @@
+//! The link state machine: what to send to the autopilot and when, and what its messages
+//! mean for subtrack.
+//!
+//! ```text
+//!                 autopilot HEARTBEAT                start_streaming()
+//!  Disconnected ───────────────────────▶ Connected ───────────────────▶ Streaming
+//!       ▲   ▲                              │   ▲        stop_streaming()   │   ▲
+//!       │   └──── heartbeat lost ──────────┘   └───────────────────────────┤   │
+//!       │                                                                  │   │ mode left
+//!       │                        HEARTBEAT shows OFFBOARD (after           ▼   │ OFFBOARD
+//!       └──────── heartbeat lost ──────────── Offboard ◀── request_offboard() ─┘
+//! ```
+//!
+//! The machine never reads a clock: every entry point takes the time `t` in microseconds
+//! on one monotonic clock chosen by the caller. [`Link::handle_frame`] feeds it incoming
+//! frames; [`Link::poll`] returns the messages due now and the events that happened.
+//! Transitions the caller asks for return a typed [`TransitionError`] when they are not
+//! allowed from the current state, leaving the link unchanged.
+
+use heapless::{Deque, Vec};
+use mavlink::dialects::common::{
+    COMMAND_LONG_DATA, HEARTBEAT_DATA, MavAutopilot, MavCmd, MavFrame, MavMessage, MavModeFlag,
+    MavResult, MavSeverity, MavState, MavType,
+};
+use subtrack_core::{Pose2, TimeUs};
+
+use crate::convert::{
+    Limits, Sanitized, VelocityCommand, ned_to_world, position_setpoint, sanitize_position,
+    sanitize_velocity, velocity_setpoint, yaw_from_quaternion,
+};
+use crate::px4::Px4Mode;
+use crate::signing::{SignatureCheck, SigningConfig};
+use crate::wire::Frame;
+
+/// The slowest setpoint stream the link accepts (PX4 needs more than 2 Hz; we insist on 10).
+pub const MAX_SETPOINT_PERIOD_US: u64 = 100_000;
+/// The shortest setpoint stream before asking for OFFBOARD (PX4 wants about one second).
+pub const MIN_OFFBOARD_LEAD_US: u64 = 1_000_000;
+/// Most messages one [`Link::poll`] can return.
+pub const MAX_POLL_MESSAGES: usize = 4;
+/// Events kept between polls; older ones are dropped (and counted) when it overflows.
+pub const EVENT_QUEUE: usize = 16;
+
+/// Everything the link needs to know up front.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LinkConfig {
+    /// Our system id (usually the autopilot's, as PX4 expects for a companion computer).
+    pub system_id: u8,
+    /// Our component id (191, `MAV_COMP_ID_ONBOARD_COMPUTER`).
+    pub component_id: u8,
+    /// The autopilot's system id; messages from any other system are ignored.
+    pub autopilot_system_id: u8,
+    /// The autopilot's component id (1, `MAV_COMP_ID_AUTOPILOT1`).
+    pub autopilot_component_id: u8,
+    /// Period of our HEARTBEAT (1 s).
+    pub heartbeat_period_us: u64,
+    /// Period of the setpoint stream; at most [`MAX_SETPOINT_PERIOD_US`] (≥ 10 Hz).
+    pub setpoint_period_us: u64,
+    /// Autopilot silence after which the link reports it lost and stops commanding motion.
+    pub heartbeat_timeout_us: u64,
+    /// Perception age beyond which the link sends a zero-velocity hold instead of the command.
+    pub perception_timeout_us: u64,
+    /// How long to stream setpoints before asking for OFFBOARD; at least [`MIN_OFFBOARD_LEAD_US`].
+    pub offboard_lead_us: u64,
+    /// Time to wait for a COMMAND_ACK before sending the command again.
+    pub command_timeout_us: u64,
+    /// How many times a command is sent before giving up.
+    pub command_attempts: u8,
+    /// Time to wait, after the mode change is acknowledged, for a HEARTBEAT showing OFFBOARD.
+    pub mode_confirm_timeout_us: u64,
+    /// Arm the vehicle after entering OFFBOARD. Off by default: arming is never implicit.
+    pub arm: bool,
+    /// Bounds on what is sent.
+    pub limits: Limits,
+    /// MAVLink 2 signing, when the autopilot has a key installed.
+    pub signing: Option<SigningConfig>,
+}
+
+impl Default for LinkConfig {
+    fn default() -> Self {
+        Self {
+            system_id: 1,
+            component_id: 191,
+            autopilot_system_id: 1,
+            autopilot_component_id: 1,
+            heartbeat_period_us: 1_000_000,
+            setpoint_period_us: 50_000,
+            heartbeat_timeout_us: 1_500_000,
+            perception_timeout_us: 500_000,
+            offboard_lead_us: 1_000_000,
+            command_timeout_us: 500_000,
+            command_attempts: 5,
+            mode_confirm_timeout_us: 3_000_000,
+            arm: false,
+            limits: Limits::default(),
+            signing: None,
+        }
+    }
+}
+
+/// A configuration rule that was broken, by field.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ConfigError {
+    /// `setpoint_period_us` is zero or slower than 10 Hz.
+    SetpointRate,
+    /// `heartbeat_period_us` is zero.
+    HeartbeatPeriod,
+    /// `offboard_lead_us` is shorter than one second.
+    OffboardLead,
+    /// `command_attempts` is zero or `command_timeout_us` is zero.
+    CommandRetry,
+    /// `heartbeat_timeout_us` or `perception_timeout_us` is zero.
+    Timeout,
+    /// Our (system, component) equals the autopilot's.
+    SameIdentity,
+    /// A limit is non-finite or not positive.
+    Limits,
+}
+
+impl core::fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(match self {
+            Self::SetpointRate => "setpoint_period_us must be in 1..=100000 (at least 10 Hz)",
+            Self::HeartbeatPeriod => "heartbeat_period_us must be positive",
+            Self::OffboardLead => {
+                "offboard_lead_us must be at least 1000000 (PX4 wants ~1 s of setpoints)"
+            }
+            Self::CommandRetry => "command_attempts and command_timeout_us must be positive",
+            Self::Timeout => "heartbeat_timeout_us and perception_timeout_us must be positive",
+            Self::SameIdentity => "our system/component id must differ from the autopilot's",
+            Self::Limits => "limits must be finite and positive",
+        })
+    }
+}
+
+impl LinkConfig {
+    /// Checks every rule documented on the fields.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        if self.setpoint_period_us == 0 || self.setpoint_period_us > MAX_SETPOINT_PERIOD_US {
+            return Err(ConfigError::SetpointRate);
+        }
+        if self.heartbeat_period_us == 0 {
+            return Err(ConfigError::HeartbeatPeriod);
+        }
+        if self.offboard_lead_us < MIN_OFFBOARD_LEAD_US {
+            return Err(ConfigError::OffboardLead);
+        }
+        if self.command_attempts == 0 || self.command_timeout_us == 0 {
+            return Err(ConfigError::CommandRetry);
+        }
+        if self.heartbeat_timeout_us == 0
+            || self.perception_timeout_us == 0
+            || self.mode_confirm_timeout_us == 0
+        {
+            return Err(ConfigError::Timeout);
+        }
+        if (self.system_id, self.component_id)
+            == (self.autopilot_system_id, self.autopilot_component_id)
+        {
+            return Err(ConfigError::SameIdentity);
+        }
+        let l = self.limits;
+        let ok = |x: f32| x.is_finite() && x > 0.0;
+        if !(ok(l.max_speed) && ok(l.max_yaw_rate) && ok(l.max_position)) {
+            return Err(ConfigError::Limits);
+        }
+        Ok(())
+    }
+}
+
+/// Where the link stands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LinkState {
+    /// No autopilot heartbeat within the timeout: nothing but our heartbeat is sent.
+    Disconnected,
+    /// The autopilot is alive; no setpoints are sent.
+    Connected,
+    /// Setpoints stream at the configured rate; the autopilot is not (yet) in OFFBOARD.
+    Streaming,
+    /// Setpoints stream and the autopilot's heartbeat shows OFFBOARD.
+    Offboard,
+}
+
+/// Why a requested transition was refused; the link is left as it was.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TransitionError {
+    /// The transition needs a live autopilot.
+    NotConnected,
+    /// Setpoints are already streaming.
+    AlreadyStreaming,
+    /// The transition needs the setpoint stream running.
+    NotStreaming,
+    /// The autopilot is already in OFFBOARD.
+    AlreadyOffboard,
+    /// An OFFBOARD entry is already under way.
+    EntryInProgress,
+}
+
+impl core::fmt::Display for TransitionError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(match self {
+            Self::NotConnected => "no heartbeat from the autopilot",
+            Self::AlreadyStreaming => "setpoints are already streaming",
+            Self::NotStreaming => "setpoints are not streaming",
+            Self::AlreadyOffboard => "the autopilot is already in OFFBOARD",
+            Self::EntryInProgress => "an OFFBOARD entry is already under way",
+        })
+    }
+}
+
+/// The commands the link sends to the autopilot.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Px4Command {
+    /// `MAV_CMD_DO_SET_MODE` to PX4's OFFBOARD.
+    SetOffboard,
+    /// `MAV_CMD_COMPONENT_ARM_DISARM` with param1 = 1.
+    Arm,
+}
+
+impl Px4Command {
+    /// The MAVLink command id.
+    pub fn mav_cmd(self) -> MavCmd {
+        match self {
+            Self::SetOffboard => MavCmd::MAV_CMD_DO_SET_MODE,
+            Self::Arm => MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        }
+    }
+}
+
+/// Something the caller should know about; returned by [`Link::poll`].
+#[derive(Debug, Clone, PartialEq)]
+pub enum Event {
+    /// First heartbeat from the autopilot (Disconnected → Connected).
+    Connected {
+        /// Autopilot firmware family.
+        autopilot: MavAutopilot,
+        /// Vehicle type.
+        vehicle: MavType,
+    },
+    /// No autopilot heartbeat for longer than the timeout (→ Disconnected); motion
+    /// commands stopped.
+    HeartbeatLost {
+        /// Time since the last heartbeat.
+        silent_us: u64,
+    },
+    /// Setpoints began streaming (Connected → Streaming).
+    StreamingStarted,
+    /// Setpoints stopped (→ Connected), at the caller's request.
+    StreamingStopped,
+    /// A command went out (first send or a retry).
+    CommandSent {
+        /// Which command.
+        command: Px4Command,
+        /// 1 for the first send.
+        attempt: u8,
+    },
+    /// The autopilot accepted a command.
+    CommandAccepted {
+        /// Which command.
+        command: Px4Command,
+    },
+    /// The autopilot refused a command; the OFFBOARD entry is abandoned.
+    CommandRefused {
+        /// Which command.
+        command: Px4Command,
+        /// The autopilot's answer.
+        result: MavResult,
+    },
+    /// No acknowledgement after every attempt; the OFFBOARD entry is abandoned.
+    CommandTimedOut {
+        /// Which command.
+        command: Px4Command,
+        /// How many times it was sent.
+        attempts: u8,
+    },
+    /// The mode change was acknowledged but no heartbeat showed OFFBOARD in time.
+    OffboardNotConfirmed,
+    /// The autopilot's heartbeat shows OFFBOARD (→ Offboard).
+    OffboardEntered,
+    /// The autopilot left OFFBOARD (pilot, failsafe); the link does not re-enter by itself.
+    OffboardLeft {
+        /// The mode it is in now.
+        mode: Px4Mode,
+    },
+    /// The armed flag in the autopilot's heartbeat changed.
+    ArmedChanged {
+        /// Armed now.
+        armed: bool,
+    },
+    /// The perception timestamp got older than the limit: setpoints are now a zero-velocity hold.
+    PerceptionStale {
+        /// Age of the newest perception, or `None` when there was never a command.
+        age_us: Option<u64>,
+    },
+    /// A fresh command arrived after a stale period: setpoints follow it again.
+    PerceptionFresh,
+    /// A `STATUSTEXT` from the autopilot (logged by the caller).
+    StatusText {
+        /// Severity.
+        severity: MavSeverity,
+        /// The text, NUL-padded.
+        text: [u8; 50],
+    },
+}
+
+/// What one [`Link::poll`] produced.
+#[derive(Debug, Default)]
+pub struct Poll {
+    /// Messages to send now, in order.
+    pub messages: Vec<MavMessage, MAX_POLL_MESSAGES>,
+    /// Events since the last poll, oldest first.
+    pub events: Vec<Event, EVENT_QUEUE>,
+}
+
+/// Why [`Link::handle_frame`] did not act on a frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Ignored {
+    /// Not from the configured autopilot system/component.
+    Foreign,
+    /// Signing is required and the frame was unsigned.
+    Unsigned,
+    /// Signing is required and the signature did not match.
+    BadSignature,
+    /// Signing is required and the frame replayed an old timestamp.
+    Replayed,
+    /// A message type the link does not use.
+    NotUsed,
+    /// A used message with unusable content (NaN pose, unknown frame, unrelated ack).
+    Invalid,
+}
+
+/// The autopilot as its latest heartbeat describes it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AutopilotStatus {
+    /// Firmware family (PX4 is `MAV_AUTOPILOT_PX4`).
+    pub autopilot: MavAutopilot,
+    /// Vehicle type.
+    pub vehicle: MavType,
+    /// PX4 mode decoded from `custom_mode` (meaningful when the custom-mode flag is set).
+    pub mode: Px4Mode,
+    /// Raw `custom_mode`.
+    pub custom_mode: u32,
+    /// Raw `base_mode`.
+    pub base_mode: MavModeFlag,
+    /// Armed flag.
+    pub armed: bool,
+    /// System status.
+    pub system_status: MavState,
+    /// Link time of that heartbeat.
+    pub at_us: TimeUs,
+}
+
+/// Where the latest pose came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PoseSource {
+    /// `ODOMETRY`.
+    Odometry,
+    /// `LOCAL_POSITION_NED` with the yaw of the latest `ATTITUDE`.
+    LocalPositionAttitude,
+}
+
+/// The robot's pose in the core's world frame, with its provenance.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PoseFix {
+    /// The pose.
+    pub pose: Pose2,
+    /// Link time it arrived.
+    pub at_us: TimeUs,
+    /// Which message(s) it came from.
+    pub source: PoseSource,
+}
+
+/// Counters over the link's life.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct LinkStats {
+    /// HEARTBEATs sent.
+    pub heartbeats_sent: u64,
+    /// Setpoints sent (commands and holds).
+    pub setpoints_sent: u64,
+    /// Setpoints that were zero-velocity holds.
+    pub holds_sent: u64,
+    /// COMMAND_LONGs sent (with retries).
+    pub commands_sent: u64,
+    /// Frames from other systems/components, ignored.
+    pub foreign: u64,
+    /// Frames rejected for missing, bad or replayed signatures.
+    pub signature_rejected: u64,
+    /// Autopilot messages with unusable content.
+    pub invalid: u64,
+    /// Command fields that were non-finite, replaced by the hold value.
+    pub non_finite_fields: u64,
+    /// Command fields clamped to their limit.
+    pub clamped_fields: u64,
+    /// Events dropped because the queue was full.
+    pub events_dropped: u64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Setpoint {
+    Velocity(VelocityCommand),
+    Position(Pose2),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Entry {
+    /// No OFFBOARD entry wanted.
+    Idle,
+    /// Waiting for the stream to have run long enough.
+    Lead,
+    /// A command is out, waiting for its ack.
+    Command {
+        command: Px4Command,
+        attempt: u8,
+        sent_at: TimeUs,
+    },
+    /// Acknowledged; waiting for the heartbeat to show OFFBOARD.
+    AwaitMode { since: TimeUs },
+}
+
+/// Odometry newer than this keeps LOCAL_POSITION_NED from overriding it.
+const ODOMETRY_PREFERRED_US: u64 = 1_000_000;
+/// ATTITUDE older than this is not combined with LOCAL_POSITION_NED.
+const ATTITUDE_MAX_AGE_US: u64 = 500_000;
+
+/// The MAVLink link to one PX4 autopilot.
+#[derive(Debug)]
+pub struct Link {
+    cfg: LinkConfig,
+    state: LinkState,
+    autopilot: Option<AutopilotStatus>,
+    next_heartbeat: TimeUs,
+    next_setpoint: TimeUs,
+    streaming_since: TimeUs,
+    entry: Entry,
+    setpoint: Option<(Setpoint, TimeUs)>,
+    stale: bool,
+    pose: Option<PoseFix>,
+    last_odometry: Option<TimeUs>,
+    attitude_yaw: Option<(f32, TimeUs)>,
+    events: Deque<Event, EVENT_QUEUE>,
+    stats: LinkStats,
+}
+
+impl Link {
+    /// A link in `Disconnected`, after checking `cfg`.
+    pub fn new(cfg: LinkConfig) -> Result<Self, ConfigError> {
+        cfg.validate()?;
+        Ok(Self {
+            cfg,
+            state: LinkState::Disconnected,
+            autopilot: None,
+            next_heartbeat: 0,
+            next_setpoint: 0,
+            streaming_since: 0,
+            entry: Entry::Idle,
+            setpoint: None,
+            stale: false,
+            pose: None,
+            last_odometry: None,
+            attitude_yaw: None,
+            events: Deque::new(),
+            stats: LinkStats::default(),
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &LinkConfig {
+        &self.cfg
+    }
+    /// The current state.
+    pub fn state(&self) -> LinkState {
+        self.state
+    }
+    /// The autopilot's latest heartbeat, if any was ever received.
+    pub fn autopilot(&self) -> Option<&AutopilotStatus> {
+        self.autopilot.as_ref()
+    }
+    /// The latest robot pose from the autopilot.
+    pub fn pose(&self) -> Option<PoseFix> {
+        self.pose
+    }
+    /// Counters.
+    pub fn stats(&self) -> LinkStats {
+        self.stats
+    }
+    /// True while an OFFBOARD entry (stream lead, commands, confirmation) is under way.
+    pub fn entry_in_progress(&self) -> bool {
+        self.entry != Entry::Idle
+    }
+
+    fn push_event(&mut self, e: Event) {
+        if self.events.is_full() {
+            self.events.pop_front();
+            self.stats.events_dropped += 1;
+        }
+        // Cannot fail: there is room now.
+        let _ = self.events.push_back(e);
+    }
+
+    fn count(&mut self, s: Sanitized) -> Sanitized {
+        self.stats.non_finite_fields += u64::from(s.non_finite);
+        self.stats.clamped_fields += u64::from(s.clamped);
+        s
+    }
+
+    /// Sets the velocity command (core body frame) and the timestamp of the perception it
+    /// was computed from. Non-finite fields become 0 and excess values are clamped; the
+    /// returned [`Sanitized`] says what changed (also counted in [`LinkStats`]).
+    pub fn set_velocity(&mut self, cmd: VelocityCommand, perception_us: TimeUs) -> Sanitized {
+        let (c, s) = sanitize_velocity(cmd, &self.cfg.limits);
+        self.setpoint = Some((Setpoint::Velocity(c), perception_us));
+        self.count(s)
+    }
+
+    /// Sets a world-frame position setpoint (for autopilots that prefer position control)
+    /// and its perception timestamp. A non-finite coordinate leaves a zero-velocity hold
+    /// in its place.
+    pub fn set_position(&mut self, pose: Pose2, perception_us: TimeUs) -> Sanitized {
+        let (p, s) = sanitize_position(pose, &self.cfg.limits);
+        self.setpoint = Some((
+            p.map_or(
+                Setpoint::Velocity(VelocityCommand::default()),
+                Setpoint::Position,
+            ),
+            perception_us,
+        ));
+        self.count(s)
+    }
+
+    /// Connected → Streaming: begin the setpoint stream (holds until a fresh command).
+    pub fn start_streaming(&mut self, t: TimeUs) -> Result<(), TransitionError> {
+        match self.state {
+            LinkState::Disconnected => Err(TransitionError::NotConnected),
+            LinkState::Streaming | LinkState::Offboard => Err(TransitionError::AlreadyStreaming),
+            LinkState::Connected => {
+                self.state = if self.autopilot_in_offboard() {
+                    LinkState::Offboard
+                } else {
+                    LinkState::Streaming
+                };
+                self.streaming_since = t;
+                self.next_setpoint = t;
+                self.push_event(Event::StreamingStarted);
+                Ok(())
+            }
+        }
+    }
+
+    /// Streaming/Offboard → Connected: stop sending setpoints. In OFFBOARD, PX4 then
+    /// applies its offboard-loss failsafe after `COM_OF_LOSS_T`.
+    pub fn stop_streaming(&mut self) -> Result<(), TransitionError> {
+        match self.state {
+            LinkState::Disconnected => Err(TransitionError::NotConnected),
+            LinkState::Connected => Err(TransitionError::NotStreaming),
+            LinkState::Streaming | LinkState::Offboard => {
+                self.state = LinkState::Connected;
+                self.entry = Entry::Idle;
+                self.push_event(Event::StreamingStopped);
+                Ok(())
+            }
+        }
+    }
+
+    /// Streaming → Offboard: once setpoints have streamed for `offboard_lead_us`, send
+    /// `MAV_CMD_DO_SET_MODE` (OFFBOARD), then — only if `arm` is configured —
+    /// `MAV_CMD_COMPONENT_ARM_DISARM`, each retried until acknowledged.
+    pub fn request_offboard(&mut self) -> Result<(), TransitionError> {
+        match (self.state, self.entry) {
+            (LinkState::Disconnected, _) => Err(TransitionError::NotConnected),
+            (LinkState::Connected, _) => Err(TransitionError::NotStreaming),
+            (LinkState::Offboard, _) => Err(TransitionError::AlreadyOffboard),
+            (LinkState::Streaming, Entry::Idle) => {
+                self.entry = Entry::Lead;
+                Ok(())
+            }
+            (LinkState::Streaming, _) => Err(TransitionError::EntryInProgress),
+        }
+    }
+
+    fn autopilot_in_offboard(&self) -> bool {
+        self.autopilot.is_some_and(|a| {
+            a.mode.is_offboard()
+                && a.base_mode
+                    .contains(MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
+        })
+    }
+
+    fn autopilot_armed(&self) -> bool {
+        self.autopilot.is_some_and(|a| a.armed)
+    }
+
+    /// Acts on one incoming frame; returns why it was ignored, if it was.
+    pub fn handle_frame(&mut self, t: TimeUs, frame: &Frame) -> Result<(), Ignored> {
+        if let Some(sig) = self.cfg.signing
+            && sig.require_signed_incoming
+        {
+            let reason = match frame.signature {
+                SignatureCheck::Valid => None,
+                SignatureCheck::Unsigned => Some(Ignored::Unsigned),
+                SignatureCheck::BadSignature => Some(Ignored::BadSignature),
+                SignatureCheck::Replayed => Some(Ignored::Replayed),
+            };
+            if let Some(r) = reason {
+                self.stats.signature_rejected += 1;
+                return Err(r);
+            }
+        }
+        if (frame.system_id, frame.component_id)
+            != (
+                self.cfg.autopilot_system_id,
+                self.cfg.autopilot_component_id,
+            )
+        {
+            self.stats.foreign += 1;
+            return Err(Ignored::Foreign);
+        }
+        let r = self.handle_message(t, &frame.message);
+        if r == Err(Ignored::Invalid) {
+            self.stats.invalid += 1;
+        }
+        r
+    }
+
+    /// Acts on a message already known to come from the autopilot (and, with signing,
+    /// correctly signed). [`Link::handle_frame`] is the checked entry point.
+    fn handle_message(&mut self, t: TimeUs, msg: &MavMessage) -> Result<(), Ignored> {
+        match msg {
+            MavMessage::HEARTBEAT(hb) => {
+                self.on_heartbeat(t, hb);
+                Ok(())
+            }
+            MavMessage::COMMAND_ACK(ack) => self.on_ack(t, ack.command, ack.result),
+            MavMessage::ODOMETRY(o) => {
+                let frame_ok = matches!(
+                    o.frame_id,
+                    MavFrame::MAV_FRAME_LOCAL_NED | MavFrame::MAV_FRAME_LOCAL_FRD
+                );
+                let yaw = yaw_from_quaternion(o.q);
+                if !(frame_ok && o.x.is_finite() && o.y.is_finite() && yaw.is_finite()) {
+                    return Err(Ignored::Invalid);
+                }
+                self.pose = Some(PoseFix {
+                    pose: ned_to_world(o.x, o.y, yaw),
+                    at_us: t,
+                    source: PoseSource::Odometry,
+                });
+                self.last_odometry = Some(t);
+                Ok(())
+            }
+            MavMessage::ATTITUDE(a) => {
+                if !a.yaw.is_finite() {
+                    return Err(Ignored::Invalid);
+                }
+                self.attitude_yaw = Some((a.yaw, t));
+                Ok(())
+            }
+            MavMessage::LOCAL_POSITION_NED(p) => {
+                if self
+                    .last_odometry
+                    .is_some_and(|o| t.saturating_sub(o) < ODOMETRY_PREFERRED_US)
+                {
+                    return Ok(()); // ODOMETRY is the better source while it flows.
+                }
+                let Some((yaw, at)) = self.attitude_yaw else {
+                    return Err(Ignored::Invalid);
+                };
+                if t.saturating_sub(at) > ATTITUDE_MAX_AGE_US
+                    || !(p.x.is_finite() && p.y.is_finite())
+                {
+                    return Err(Ignored::Invalid);
+                }
+                self.pose = Some(PoseFix {
+                    pose: ned_to_world(p.x, p.y, yaw),
+                    at_us: t,
+                    source: PoseSource::LocalPositionAttitude,
+                });
+                Ok(())
+            }
+            MavMessage::STATUSTEXT(s) => {
+                let mut text = [0u8; 50];
+                text.copy_from_slice(&s.text[..]);
+                self.push_event(Event::StatusText {
+                    severity: s.severity,
+                    text,
+                });
+                Ok(())
+            }
+            _ => Err(Ignored::NotUsed),
+        }
+    }
+
+    fn on_heartbeat(&mut self, t: TimeUs, hb: &HEARTBEAT_DATA) {
+        let was_armed = self.autopilot_armed();
+        let had = self.autopilot.is_some();
+        self.autopilot = Some(AutopilotStatus {
+            autopilot: hb.autopilot,
+            vehicle: hb.mavtype,
+            mode: Px4Mode::from_custom_mode(hb.custom_mode),
+            custom_mode: hb.custom_mode,
+            base_mode: hb.base_mode,
+            armed: hb
+                .base_mode
+                .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED),
+            system_status: hb.system_status,
+            at_us: t,
+        });
+        if self.state == LinkState::Disconnected {
+            self.state = LinkState::Connected;
+            self.push_event(Event::Connected {
+                autopilot: hb.autopilot,
+                vehicle: hb.mavtype,
+            });
+        }
+        let armed = self.autopilot_armed();
+        if had && armed != was_armed {
+            self.push_event(Event::ArmedChanged { armed });
+        }
+        let offboard = self.autopilot_in_offboard();
+        match self.state {
+            LinkState::Streaming if offboard => {
+                // Entered OFFBOARD: ours after the ack, or a pilot switching to it.
+                let arm_pending = matches!(
+                    self.entry,
+                    Entry::Command {
+                        command: Px4Command::Arm,
+                        ..
+                    }
+                );
+                if !arm_pending {
+                    self.entry = Entry::Idle;
+                }
+                self.state = LinkState::Offboard;
+                self.push_event(Event::OffboardEntered);
+            }
+            LinkState::Offboard if !offboard => {
+                self.state = LinkState::Streaming;
+                self.entry = Entry::Idle;
+                let mode = Px4Mode::from_custom_mode(hb.custom_mode);
+                self.push_event(Event::OffboardLeft { mode });
+            }
+            _ => {}
+        }
+    }
+
+    fn on_ack(&mut self, t: TimeUs, cmd: MavCmd, result: MavResult) -> Result<(), Ignored> {
+        let Entry::Command {
+            command, attempt, ..
+        } = self.entry
+        else {
+            return Err(Ignored::Invalid);
+        };
+        if command.mav_cmd() != cmd {
+            return Err(Ignored::Invalid);
+        }
+        match result {
+            MavResult::MAV_RESULT_ACCEPTED => {
+                self.push_event(Event::CommandAccepted { command });
+                self.entry = match command {
+                    Px4Command::SetOffboard if self.cfg.arm && !self.autopilot_armed() => {
+                        Entry::Command {
+                            command: Px4Command::Arm,
+                            attempt: 0,
+                            sent_at: t,
+                        }
+                    }
+                    _ if self.state == LinkState::Offboard => Entry::Idle,
+                    _ => Entry::AwaitMode { since: t },
+                };
+            }
+            // Still working on it: give it another timeout before resending.
+            MavResult::MAV_RESULT_IN_PROGRESS => {
+                self.entry = Entry::Command {
+                    command,
+                    attempt,
+                    sent_at: t,
+                }
+            }
+            // PX4 answers this when, e.g., the setpoint stream is not yet valid: retry at
+            // the next timeout, and report it only when the attempts run out.
+            MavResult::MAV_RESULT_TEMPORARILY_REJECTED if attempt < self.cfg.command_attempts => {}
+            _ => {
+                self.entry = Entry::Idle;
+                self.push_event(Event::CommandRefused { command, result });
+            }
+        }
+        Ok(())
+    }
+
+    fn command_message(&self, command: Px4Command, attempt: u8) -> MavMessage {
+        let (p1, p2) = match command {
+            // param1: base mode with MAV_MODE_FLAG_CUSTOM_MODE_ENABLED; param2: PX4 main mode.
+            Px4Command::SetOffboard => (
+                f32::from(MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits()),
+                f32::from(crate::px4::MAIN_MODE_OFFBOARD),
+            ),
+            // param1: 1 = arm; param2: 0 = no force.
+            Px4Command::Arm => (1.0, 0.0),
+        };
+        MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            param1: p1,
+            param2: p2,
+            param3: 0.0,
+            param4: 0.0,
+            param5: 0.0,
+            param6: 0.0,
+            param7: 0.0,
+            command: command.mav_cmd(),
+            target_system: self.cfg.autopilot_system_id,
+            target_component: self.cfg.autopilot_component_id,
+            confirmation: attempt.saturating_sub(1),
+        })
+    }
+
+    /// Our HEARTBEAT, every field explicit (the crate's bitflag defaults are traps).
+    pub fn heartbeat_message() -> MavMessage {
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: 0,
+            mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+            base_mode: MavModeFlag::empty(),
+            system_status: MavState::MAV_STATE_ACTIVE,
+            mavlink_version: 3,
+        })
+    }
+
+    fn setpoint_message(&mut self, t: TimeUs) -> MavMessage {
+        let target = (
+            self.cfg.autopilot_system_id,
+            self.cfg.autopilot_component_id,
+        );
+        let ms = (t / 1000) as u32;
+        let fresh = self
+            .setpoint
+            .filter(|(_, p)| t.saturating_sub(*p) <= self.cfg.perception_timeout_us);
+        match (fresh, self.stale) {
+            (None, false) => {
+                self.stale = true;
+                let age_us = self.setpoint.map(|(_, p)| t.saturating_sub(p));
+                self.push_event(Event::PerceptionStale { age_us });
+            }
+            (Some(_), true) => {
+                self.stale = false;
+                self.push_event(Event::PerceptionFresh);
+            }
+            _ => {}
+        }
+        self.stats.setpoints_sent += 1;
+        let sp = match fresh {
+            Some((Setpoint::Velocity(c), _)) => velocity_setpoint(c, ms, target),
+            Some((Setpoint::Position(p), _)) => position_setpoint(p, ms, target),
+            None => {
+                self.stats.holds_sent += 1;
+                velocity_setpoint(VelocityCommand::default(), ms, target)
+            }
+        };
+        MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp)
+    }
+
+    /// Advances timers to `t`: returns the messages due (heartbeat, setpoint, command) and
+    /// the events since the last poll. Call at least at the setpoint rate.
+    pub fn poll(&mut self, t: TimeUs) -> Poll {
+        let mut out = Poll::default();
+        // Supervision first: a silent autopilot stops everything that commands motion.
+        if self.state != LinkState::Disconnected
+            && let Some(ap) = self.autopilot
+            && t.saturating_sub(ap.at_us) > self.cfg.heartbeat_timeout_us
+        {
+            self.state = LinkState::Disconnected;
+            self.entry = Entry::Idle;
+            self.push_event(Event::HeartbeatLost {
+                silent_us: t.saturating_sub(ap.at_us),
+            });
+        }
+        if t >= self.next_heartbeat {
+            let _ = out.messages.push(Self::heartbeat_message());
+            self.stats.heartbeats_sent += 1;
+            self.next_heartbeat = next_tick(self.next_heartbeat, self.cfg.heartbeat_period_us, t);
+        }
+        let streaming = matches!(self.state, LinkState::Streaming | LinkState::Offboard);
+        if streaming && t >= self.next_setpoint {
+            let m = self.setpoint_message(t);
+            let _ = out.messages.push(m);
+            self.next_setpoint = next_tick(self.next_setpoint, self.cfg.setpoint_period_us, t);
+        }
+        if streaming && let Some(m) = self.step_entry(t) {
+            let _ = out.messages.push(m);
+        }
+        while let Some(e) = self.events.pop_front() {
+            let _ = out.events.push(e);
+        }
+        out
+    }
+
+    fn step_entry(&mut self, t: TimeUs) -> Option<MavMessage> {
+        match self.entry {
+            Entry::Idle => None,
+            Entry::Lead => {
+                if t.saturating_sub(self.streaming_since) < self.cfg.offboard_lead_us {
+                    return None;
+                }
+                if self.autopilot_in_offboard() {
+                    self.entry = Entry::Idle;
+                    return None;
+                }
+                self.send_command(t, Px4Command::SetOffboard, 1)
+            }
+            Entry::Command {
+                command,
+                attempt,
+                sent_at,
+            } => {
+                if attempt == 0 {
+                    return self.send_command(t, command, 1);
+                }
+                if t.saturating_sub(sent_at) < self.cfg.command_timeout_us {
+                    return None;
+                }
+                if attempt >= self.cfg.command_attempts {
+                    self.entry = Entry::Idle;
+                    self.push_event(Event::CommandTimedOut {
+                        command,
+                        attempts: attempt,
+                    });
+                    return None;
+                }
+                self.send_command(t, command, attempt + 1)
+            }
+            Entry::AwaitMode { since } => {
+                if self.state == LinkState::Offboard {
+                    self.entry = Entry::Idle;
+                } else if t.saturating_sub(since) > self.cfg.mode_confirm_timeout_us {
+                    self.entry = Entry::Idle;
+                    self.push_event(Event::OffboardNotConfirmed);
+                }
+                None
+            }
+        }
+    }
+
+    fn send_command(&mut self, t: TimeUs, command: Px4Command, attempt: u8) -> Option<MavMessage> {
+        self.entry = Entry::Command {
+            command,
+            attempt,
+            sent_at: t,
+        };
+        self.stats.commands_sent += 1;
+        self.push_event(Event::CommandSent { command, attempt });
+        Some(self.command_message(command, attempt))
+    }
+}
+
+/// The next deadline of a periodic timer: one period on, but never in the past (a late
+/// poll does not cause a burst).
+fn next_tick(prev: TimeUs, period: u64, now: TimeUs) -> TimeUs {
+    let next = prev.saturating_add(period);
+    if next <= now {
+        now.saturating_add(period)
+    } else {
+        next
+    }
+}
+
+#[cfg(test)]
+#[path = "link_tests.rs"]
+mod tests;

@@ -1,0 +1,757 @@
+//! One test per transition of the link state machine, plus the failsafes.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+use super::*;
+use crate::convert::MASK_VELOCITY_YAW_RATE;
+use crate::px4::Px4Mode;
+use mavlink::dialects::common::{
+    ATTITUDE_DATA, COMMAND_ACK_DATA, LOCAL_POSITION_NED_DATA, ODOMETRY_DATA, STATUSTEXT_DATA,
+};
+
+const MS: u64 = 1_000;
+const S: u64 = 1_000_000;
+
+fn ap_frame(message: MavMessage) -> Frame {
+    Frame {
+        system_id: 1,
+        component_id: 1,
+        sequence: 0,
+        message,
+        signature: SignatureCheck::Unsigned,
+    }
+}
+
+fn ap_heartbeat(mode: Px4Mode, armed: bool) -> Frame {
+    let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
+    if armed {
+        base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+    }
+    ap_frame(MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        custom_mode: mode.to_custom_mode(),
+        mavtype: MavType::MAV_TYPE_GROUND_ROVER,
+        autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+        base_mode: base,
+        system_status: MavState::MAV_STATE_STANDBY,
+        mavlink_version: 3,
+    }))
+}
+
+fn ack(cmd: MavCmd, result: MavResult) -> Frame {
+    ap_frame(MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+        command: cmd,
+        result,
+    }))
+}
+
+fn link(cfg: LinkConfig) -> Link {
+    Link::new(cfg).unwrap()
+}
+
+fn connected(cfg: LinkConfig) -> Link {
+    let mut l = link(cfg);
+    l.handle_frame(0, &ap_heartbeat(Px4Mode::HOLD, false))
+        .unwrap();
+    l
+}
+
+fn streaming(cfg: LinkConfig) -> Link {
+    let mut l = connected(cfg);
+    l.start_streaming(0).unwrap();
+    l
+}
+
+fn commands(p: &Poll) -> std::vec::Vec<&COMMAND_LONG_DATA> {
+    p.messages
+        .iter()
+        .filter_map(|m| {
+            if let MavMessage::COMMAND_LONG(c) = m {
+                Some(c)
+            } else {
+                None
+            }
+        })
+        .collect()
+}
+
+fn setpoints(
+    p: &Poll,
+) -> std::vec::Vec<&mavlink::dialects::common::SET_POSITION_TARGET_LOCAL_NED_DATA> {
+    p.messages
+        .iter()
+        .filter_map(|m| {
+            if let MavMessage::SET_POSITION_TARGET_LOCAL_NED(c) = m {
+                Some(c)
+            } else {
+                None
+            }
+        })
+        .collect()
+}
+
+/// Polls every 10 ms from `from` to `to`, keeping the autopilot's heartbeat alive with `hb`
+/// once a second, and collects everything.
+fn run(
+    l: &mut Link,
+    from: u64,
+    to: u64,
+    hb: Option<Frame>,
+) -> (std::vec::Vec<MavMessage>, std::vec::Vec<Event>) {
+    let (mut msgs, mut evs) = (std::vec::Vec::new(), std::vec::Vec::new());
+    let mut t = from;
+    while t <= to {
+        if let Some(h) = &hb
+            && t.is_multiple_of(S)
+        {
+            l.handle_frame(t, h).unwrap();
+        }
+        let p = l.poll(t);
+        msgs.extend(p.messages.iter().cloned());
+        evs.extend(p.events.iter().cloned());
+        t += 10 * MS;
+    }
+    (msgs, evs)
+}
+
+#[test]
+fn config_rules_are_enforced() {
+    let ok = LinkConfig::default();
+    assert!(ok.validate().is_ok());
+    let bad = |f: fn(&mut LinkConfig)| {
+        let mut c = LinkConfig::default();
+        f(&mut c);
+        Link::new(c).err()
+    };
+    assert_eq!(
+        bad(|c| c.setpoint_period_us = 200_000),
+        Some(ConfigError::SetpointRate)
+    );
+    assert_eq!(
+        bad(|c| c.setpoint_period_us = 0),
+        Some(ConfigError::SetpointRate)
+    );
+    assert_eq!(
+        bad(|c| c.offboard_lead_us = 500_000),
+        Some(ConfigError::OffboardLead)
+    );
+    assert_eq!(
+        bad(|c| c.command_attempts = 0),
+        Some(ConfigError::CommandRetry)
+    );
+    assert_eq!(bad(|c| c.component_id = 1), Some(ConfigError::SameIdentity));
+    assert_eq!(
+        bad(|c| c.limits.max_speed = f32::NAN),
+        Some(ConfigError::Limits)
+    );
+    assert_eq!(
+        bad(|c| c.heartbeat_timeout_us = 0),
+        Some(ConfigError::Timeout)
+    );
+}
+
+#[test]
+fn heartbeat_goes_out_at_1hz_in_every_state_with_explicit_fields() {
+    let mut l = link(LinkConfig::default());
+    let (msgs, _) = run(&mut l, 0, 3 * S - MS, None);
+    let hbs: std::vec::Vec<_> = msgs
+        .iter()
+        .filter_map(|m| {
+            if let MavMessage::HEARTBEAT(h) = m {
+                Some(h)
+            } else {
+                None
+            }
+        })
+        .collect();
+    assert_eq!(hbs.len(), 3);
+    let h = hbs[0];
+    assert_eq!(h.mavtype, MavType::MAV_TYPE_ONBOARD_CONTROLLER);
+    assert_eq!(h.autopilot, MavAutopilot::MAV_AUTOPILOT_INVALID);
+    assert_eq!(h.base_mode.bits(), 0, "no SAFETY_ARMED default trap");
+    assert_eq!(h.system_status, MavState::MAV_STATE_ACTIVE);
+    assert_eq!(h.custom_mode, 0);
+    assert_eq!(h.mavlink_version, 3);
+    assert_eq!(l.state(), LinkState::Disconnected);
+    assert_eq!(l.stats().setpoints_sent, 0);
+}
+
+#[test]
+fn disconnected_to_connected_on_autopilot_heartbeat() {
+    let mut l = link(LinkConfig::default());
+    l.handle_frame(5, &ap_heartbeat(Px4Mode::HOLD, false))
+        .unwrap();
+    assert_eq!(l.state(), LinkState::Connected);
+    let p = l.poll(10);
+    assert_eq!(
+        p.events[0],
+        Event::Connected {
+            autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+            vehicle: MavType::MAV_TYPE_GROUND_ROVER
+        }
+    );
+    let ap = l.autopilot().unwrap();
+    assert_eq!(ap.mode, Px4Mode::HOLD);
+    assert!(!ap.armed);
+}
+
+#[test]
+fn foreign_heartbeats_are_ignored() {
+    let mut l = link(LinkConfig::default());
+    let mut f = ap_heartbeat(Px4Mode::HOLD, false);
+    f.system_id = 2;
+    assert_eq!(l.handle_frame(0, &f), Err(Ignored::Foreign));
+    f.system_id = 1;
+    f.component_id = 154;
+    assert_eq!(l.handle_frame(0, &f), Err(Ignored::Foreign));
+    assert_eq!(l.state(), LinkState::Disconnected);
+    assert_eq!(l.stats().foreign, 2);
+}
+
+#[test]
+fn connected_to_disconnected_after_heartbeat_timeout() {
+    let mut l = connected(LinkConfig::default());
+    l.poll(0);
+    assert!(l.poll(1_500_000).events.is_empty());
+    assert_eq!(l.state(), LinkState::Connected);
+    let p = l.poll(1_500_001);
+    assert_eq!(
+        p.events.as_slice(),
+        &[Event::HeartbeatLost {
+            silent_us: 1_500_001
+        }]
+    );
+    assert_eq!(l.state(), LinkState::Disconnected);
+}
+
+#[test]
+fn start_streaming_needs_a_connection_and_is_refused_twice() {
+    let mut l = link(LinkConfig::default());
+    assert_eq!(l.start_streaming(0), Err(TransitionError::NotConnected));
+    assert_eq!(l.state(), LinkState::Disconnected);
+    let mut l = connected(LinkConfig::default());
+    assert_eq!(l.stop_streaming(), Err(TransitionError::NotStreaming));
+    l.start_streaming(0).unwrap();
+    assert_eq!(l.state(), LinkState::Streaming);
+    assert_eq!(l.start_streaming(0), Err(TransitionError::AlreadyStreaming));
+}
+
+#[test]
+fn streaming_sends_body_velocity_setpoints_at_the_configured_rate() {
+    let mut l = streaming(LinkConfig {
+        setpoint_period_us: 40_000,
+        ..Default::default()
+    });
+    let hb = ap_heartbeat(Px4Mode::HOLD, false);
+    let mut sp = std::vec::Vec::new();
+    let mut t = 0;
+    while t < S {
+        if t.is_multiple_of(500 * MS) {
+            l.handle_frame(t, &hb).unwrap();
+        }
+        l.set_velocity(VelocityCommand { v: 1.2, omega: 0.3 }, t);
+        let p = l.poll(t);
+        sp.extend(setpoints(&p).into_iter().cloned());
+        t += 10 * MS;
+    }
+    assert_eq!(sp.len(), 25, "25 Hz for one second");
+    let s = &sp[3];
+    assert_eq!(s.type_mask.bits(), MASK_VELOCITY_YAW_RATE);
+    #[allow(deprecated)]
+    let body = MavFrame::MAV_FRAME_BODY_NED;
+    assert_eq!(s.coordinate_frame, body);
+    assert_eq!((s.vx, s.vy, s.vz, s.yaw_rate), (1.2, 0.0, 0.0, -0.3));
+    assert_eq!((s.target_system, s.target_component), (1, 1));
+    assert_eq!(s.time_boot_ms, 120);
+}
+
+#[test]
+fn streaming_to_connected_on_stop() {
+    let mut l = streaming(LinkConfig::default());
+    l.stop_streaming().unwrap();
+    assert_eq!(l.state(), LinkState::Connected);
+    let p = l.poll(10 * MS);
+    assert!(setpoints(&p).is_empty());
+    assert!(p.events.contains(&Event::StreamingStopped));
+}
+
+#[test]
+fn offboard_request_waits_for_one_second_of_stream_then_sets_mode() {
+    let mut l = connected(LinkConfig::default());
+    assert_eq!(l.request_offboard(), Err(TransitionError::NotStreaming));
+    l.start_streaming(0).unwrap();
+    l.request_offboard().unwrap();
+    assert_eq!(l.request_offboard(), Err(TransitionError::EntryInProgress));
+    let hb = ap_heartbeat(Px4Mode::HOLD, false);
+    let (msgs, _) = run(&mut l, 0, 990 * MS, Some(hb.clone()));
+    assert!(
+        msgs.iter()
+            .all(|m| !matches!(m, MavMessage::COMMAND_LONG(_)))
+    );
+    let p = l.poll(S);
+    let c = commands(&p);
+    assert_eq!(c.len(), 1);
+    assert_eq!(c[0].command, MavCmd::MAV_CMD_DO_SET_MODE);
+    assert_eq!(c[0].param1, 1.0, "MAV_MODE_FLAG_CUSTOM_MODE_ENABLED");
+    assert_eq!(c[0].param2, 6.0, "PX4 main mode OFFBOARD");
+    assert_eq!(c[0].param3, 0.0);
+    assert_eq!(
+        (c[0].target_system, c[0].target_component, c[0].confirmation),
+        (1, 1, 0)
+    );
+    // Accepted, then the heartbeat shows OFFBOARD: Streaming → Offboard.
+    l.handle_frame(
+        S + 20 * MS,
+        &ack(MavCmd::MAV_CMD_DO_SET_MODE, MavResult::MAV_RESULT_ACCEPTED),
+    )
+    .unwrap();
+    assert_eq!(l.state(), LinkState::Streaming);
+    l.handle_frame(S + 30 * MS, &ap_heartbeat(Px4Mode::OFFBOARD, false))
+        .unwrap();
+    assert_eq!(l.state(), LinkState::Offboard);
+    let p = l.poll(S + 40 * MS);
+    assert!(p.events.contains(&Event::CommandAccepted {
+        command: Px4Command::SetOffboard
+    }));
+    assert!(p.events.contains(&Event::OffboardEntered));
+    assert!(commands(&p).is_empty(), "no arming unless configured");
+    assert!(!l.entry_in_progress());
+    assert_eq!(l.request_offboard(), Err(TransitionError::AlreadyOffboard));
+}
+
+#[test]
+fn arming_follows_the_mode_change_only_when_configured() {
+    let mut l = streaming(LinkConfig {
+        arm: true,
+        ..Default::default()
+    });
+    l.request_offboard().unwrap();
+    let (msgs, _) = run(&mut l, 0, S, Some(ap_heartbeat(Px4Mode::HOLD, false)));
+    assert_eq!(
+        msgs.iter()
+            .filter(|m| matches!(m, MavMessage::COMMAND_LONG(_)))
+            .count(),
+        1
+    );
+    l.handle_frame(
+        S + MS,
+        &ack(MavCmd::MAV_CMD_DO_SET_MODE, MavResult::MAV_RESULT_ACCEPTED),
+    )
+    .unwrap();
+    let p = l.poll(S + 10 * MS);
+    let c = commands(&p);
+    assert_eq!(c.len(), 1);
+    assert_eq!(c[0].command, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM);
+    assert_eq!((c[0].param1, c[0].param2), (1.0, 0.0));
+    l.handle_frame(S + 20 * MS, &ap_heartbeat(Px4Mode::OFFBOARD, false))
+        .unwrap();
+    assert_eq!(l.state(), LinkState::Offboard);
+    assert!(l.entry_in_progress(), "arm still pending");
+    l.handle_frame(
+        S + 30 * MS,
+        &ack(
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            MavResult::MAV_RESULT_ACCEPTED,
+        ),
+    )
+    .unwrap();
+    l.handle_frame(S + 40 * MS, &ap_heartbeat(Px4Mode::OFFBOARD, true))
+        .unwrap();
+    let p = l.poll(S + 50 * MS);
+    assert!(p.events.contains(&Event::ArmedChanged { armed: true }));
+    assert!(!l.entry_in_progress());
+}
+
+#[test]
+fn refused_mode_change_is_reported_and_abandoned() {
+    let mut l = streaming(LinkConfig::default());
+    l.request_offboard().unwrap();
+    run(&mut l, 0, S, Some(ap_heartbeat(Px4Mode::HOLD, false)));
+    l.handle_frame(
+        S + MS,
+        &ack(MavCmd::MAV_CMD_DO_SET_MODE, MavResult::MAV_RESULT_DENIED),
+    )
+    .unwrap();
+    let (msgs, evs) = run(
+        &mut l,
+        S + 10 * MS,
+        4 * S,
+        Some(ap_heartbeat(Px4Mode::HOLD, false)),
+    );
+    assert!(evs.contains(&Event::CommandRefused {
+        command: Px4Command::SetOffboard,
+        result: MavResult::MAV_RESULT_DENIED
+    }));
+    assert!(
+        msgs.iter()
+            .all(|m| !matches!(m, MavMessage::COMMAND_LONG(_))),
+        "no retry after a refusal"
+    );
+    assert_eq!(l.state(), LinkState::Streaming);
+    assert!(!l.entry_in_progress());
+    // The caller may try again.
+    l.request_offboard().unwrap();
+}
+
+#[test]
+fn temporarily_rejected_is_retried_then_reported() {
+    let cfg = LinkConfig {
+        command_attempts: 3,
+        ..Default::default()
+    };
+    let mut l = streaming(cfg);
+    l.request_offboard().unwrap();
+    let hb = ap_heartbeat(Px4Mode::HOLD, false);
+    let mut sent = 0;
+    let mut evs = std::vec::Vec::new();
+    let mut t = 0;
+    while t < 5 * S {
+        if t.is_multiple_of(S) {
+            l.handle_frame(t, &hb).unwrap();
+        }
+        let p = l.poll(t);
+        for _ in commands(&p) {
+            sent += 1;
+            l.handle_frame(
+                t + MS,
+                &ack(
+                    MavCmd::MAV_CMD_DO_SET_MODE,
+                    MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+                ),
+            )
+            .unwrap();
+        }
+        evs.extend(p.events.iter().cloned());
+        t += 10 * MS;
+    }
+    assert_eq!(sent, 3);
+    assert!(evs.contains(&Event::CommandRefused {
+        command: Px4Command::SetOffboard,
+        result: MavResult::MAV_RESULT_TEMPORARILY_REJECTED
+    }));
+}
+
+#[test]
+fn unanswered_commands_are_retried_then_time_out() {
+    let cfg = LinkConfig {
+        command_attempts: 4,
+        command_timeout_us: 300_000,
+        ..Default::default()
+    };
+    let mut l = streaming(cfg);
+    l.request_offboard().unwrap();
+    let (msgs, evs) = run(&mut l, 0, 4 * S, Some(ap_heartbeat(Px4Mode::HOLD, false)));
+    let cmds: std::vec::Vec<_> = msgs
+        .iter()
+        .filter_map(|m| {
+            if let MavMessage::COMMAND_LONG(c) = m {
+                Some(c.confirmation)
+            } else {
+                None
+            }
+        })
+        .collect();
+    assert_eq!(cmds, [0, 1, 2, 3], "confirmation counts the retries");
+    assert!(evs.contains(&Event::CommandTimedOut {
+        command: Px4Command::SetOffboard,
+        attempts: 4
+    }));
+    assert_eq!(
+        evs.iter()
+            .filter(|e| matches!(e, Event::CommandSent { .. }))
+            .count(),
+        4
+    );
+    assert!(!l.entry_in_progress());
+}
+
+#[test]
+fn acked_but_never_offboard_is_reported() {
+    let mut l = streaming(LinkConfig::default());
+    l.request_offboard().unwrap();
+    run(&mut l, 0, S, Some(ap_heartbeat(Px4Mode::HOLD, false)));
+    l.handle_frame(
+        S + MS,
+        &ack(MavCmd::MAV_CMD_DO_SET_MODE, MavResult::MAV_RESULT_ACCEPTED),
+    )
+    .unwrap();
+    let (_, evs) = run(
+        &mut l,
+        S + 10 * MS,
+        5 * S,
+        Some(ap_heartbeat(Px4Mode::HOLD, false)),
+    );
+    assert!(evs.contains(&Event::OffboardNotConfirmed));
+    assert_eq!(l.state(), LinkState::Streaming);
+}
+
+#[test]
+fn offboard_to_streaming_when_the_autopilot_leaves_offboard() {
+    let mut l = streaming(LinkConfig::default());
+    l.handle_frame(10, &ap_heartbeat(Px4Mode::OFFBOARD, true))
+        .unwrap();
+    assert_eq!(
+        l.state(),
+        LinkState::Offboard,
+        "a pilot may switch to OFFBOARD too"
+    );
+    l.handle_frame(20, &ap_heartbeat(Px4Mode::HOLD, true))
+        .unwrap();
+    assert_eq!(l.state(), LinkState::Streaming);
+    let p = l.poll(30);
+    assert!(p.events.contains(&Event::OffboardLeft {
+        mode: Px4Mode::HOLD
+    }));
+    let (msgs, _) = run(&mut l, 40, 3 * S, Some(ap_heartbeat(Px4Mode::HOLD, true)));
+    assert!(
+        msgs.iter()
+            .all(|m| !matches!(m, MavMessage::COMMAND_LONG(_))),
+        "no automatic re-entry"
+    );
+}
+
+#[test]
+fn offboard_to_disconnected_on_heartbeat_loss_stops_motion() {
+    let mut l = streaming(LinkConfig::default());
+    l.handle_frame(0, &ap_heartbeat(Px4Mode::OFFBOARD, true))
+        .unwrap();
+    l.set_velocity(VelocityCommand { v: 1.0, omega: 0.0 }, 0);
+    assert_eq!(l.state(), LinkState::Offboard);
+    let (msgs, evs) = run(&mut l, 0, 3 * S, None);
+    assert!(evs.iter().any(|e| matches!(e, Event::HeartbeatLost { .. })));
+    assert_eq!(l.state(), LinkState::Disconnected);
+    // Setpoints stop at the timeout (1.5 s at 20 Hz is 31 including t = 0) but heartbeats go on.
+    let n_sp = msgs
+        .iter()
+        .filter(|m| matches!(m, MavMessage::SET_POSITION_TARGET_LOCAL_NED(_)))
+        .count();
+    assert_eq!(n_sp, 31);
+    assert_eq!(
+        msgs.iter()
+            .filter(|m| matches!(m, MavMessage::HEARTBEAT(_)))
+            .count(),
+        4
+    );
+    // Reconnecting does not resume streaming by itself.
+    l.handle_frame(3 * S, &ap_heartbeat(Px4Mode::HOLD, true))
+        .unwrap();
+    assert_eq!(l.state(), LinkState::Connected);
+}
+
+#[test]
+fn stale_perception_becomes_zero_velocity_hold_and_recovers() {
+    let mut l = streaming(LinkConfig {
+        perception_timeout_us: 200_000,
+        ..Default::default()
+    });
+    let hb = ap_heartbeat(Px4Mode::HOLD, false);
+    l.handle_frame(0, &hb).unwrap();
+    l.set_velocity(VelocityCommand { v: 1.0, omega: 0.5 }, 0);
+    let p = l.poll(0);
+    assert_eq!(setpoints(&p)[0].vx, 1.0);
+    let p = l.poll(200 * MS);
+    assert_eq!(setpoints(&p)[0].vx, 1.0, "at the limit it is still fresh");
+    let p = l.poll(250 * MS);
+    let s = setpoints(&p)[0];
+    assert_eq!((s.vx, s.yaw_rate), (0.0, 0.0));
+    assert_eq!(s.type_mask.bits(), MASK_VELOCITY_YAW_RATE);
+    assert!(p.events.contains(&Event::PerceptionStale {
+        age_us: Some(250_000)
+    }));
+    l.set_velocity(VelocityCommand { v: 0.5, omega: 0.0 }, 290 * MS);
+    let p = l.poll(300 * MS);
+    assert_eq!(setpoints(&p)[0].vx, 0.5);
+    assert!(p.events.contains(&Event::PerceptionFresh));
+    assert_eq!(l.stats().holds_sent, 1);
+}
+
+#[test]
+fn no_command_yet_means_hold() {
+    let mut l = streaming(LinkConfig::default());
+    let p = l.poll(0);
+    assert_eq!(setpoints(&p)[0].vx, 0.0);
+    assert!(p.events.contains(&Event::PerceptionStale { age_us: None }));
+}
+
+#[test]
+fn nan_and_out_of_bound_commands_never_reach_the_wire() {
+    let mut l = streaming(LinkConfig::default());
+    let s = l.set_velocity(
+        VelocityCommand {
+            v: f32::NAN,
+            omega: 100.0,
+        },
+        0,
+    );
+    assert_eq!(
+        s,
+        Sanitized {
+            non_finite: 1,
+            clamped: 1
+        }
+    );
+    let p = l.poll(0);
+    let sp = setpoints(&p)[0];
+    assert_eq!((sp.vx, sp.yaw_rate), (0.0, -2.0));
+    let s = l.set_position(Pose2::new(0.0, f32::INFINITY, 0.0), 0);
+    assert_eq!(s.non_finite, 1);
+    let p = l.poll(50 * MS);
+    let sp = setpoints(&p)[0];
+    assert_eq!(
+        sp.type_mask.bits(),
+        MASK_VELOCITY_YAW_RATE,
+        "unknown position → velocity hold"
+    );
+    assert!(sp.vx.is_finite() && sp.vx == 0.0);
+    assert_eq!(l.stats().non_finite_fields, 2);
+    assert_eq!(l.stats().clamped_fields, 1);
+}
+
+#[test]
+fn position_mode_sends_local_ned_position_and_yaw() {
+    let mut l = streaming(LinkConfig::default());
+    l.set_position(Pose2::new(2.0, 3.0, 0.0), 0);
+    let p = l.poll(0);
+    let sp = setpoints(&p)[0];
+    assert_eq!(sp.coordinate_frame, MavFrame::MAV_FRAME_LOCAL_NED);
+    assert_eq!(sp.type_mask.bits(), crate::convert::MASK_POSITION_YAW);
+    assert_eq!((sp.x, sp.y), (3.0, 2.0));
+    assert!((sp.yaw - core::f32::consts::FRAC_PI_2).abs() < 1e-6);
+}
+
+#[test]
+fn pose_from_odometry_or_local_position_plus_attitude() {
+    let mut l = connected(LinkConfig::default());
+    let yaw_ned: f32 = 0.25;
+    let q = [
+        libm::cosf(yaw_ned / 2.0),
+        0.0,
+        0.0,
+        libm::sinf(yaw_ned / 2.0),
+    ];
+    let odo = ODOMETRY_DATA {
+        x: 4.0,
+        y: -1.0,
+        z: -0.1,
+        q,
+        frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
+        child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
+        ..Default::default()
+    };
+    l.handle_frame(10, &ap_frame(MavMessage::ODOMETRY(odo.clone())))
+        .unwrap();
+    let p = l.pose().unwrap();
+    assert_eq!(p.source, PoseSource::Odometry);
+    assert_eq!((p.pose.x, p.pose.y), (-1.0, 4.0));
+    assert!((p.pose.yaw - (core::f32::consts::FRAC_PI_2 - yaw_ned)).abs() < 1e-5);
+    // A global-frame odometry is not a pose we can use.
+    let bad = ODOMETRY_DATA {
+        frame_id: MavFrame::MAV_FRAME_GLOBAL,
+        ..odo.clone()
+    };
+    assert_eq!(
+        l.handle_frame(20, &ap_frame(MavMessage::ODOMETRY(bad))),
+        Err(Ignored::Invalid)
+    );
+    let nan = ODOMETRY_DATA { x: f32::NAN, ..odo };
+    assert_eq!(
+        l.handle_frame(20, &ap_frame(MavMessage::ODOMETRY(nan))),
+        Err(Ignored::Invalid)
+    );
+    // Without odometry for a while, LOCAL_POSITION_NED + ATTITUDE take over.
+    let t = 2 * S;
+    let lpn = MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+        x: 1.0,
+        y: 2.0,
+        ..Default::default()
+    });
+    assert_eq!(
+        l.handle_frame(t, &ap_frame(lpn.clone())),
+        Err(Ignored::Invalid),
+        "no attitude yet"
+    );
+    l.handle_frame(
+        t,
+        &ap_frame(MavMessage::ATTITUDE(ATTITUDE_DATA {
+            yaw: 0.0,
+            ..Default::default()
+        })),
+    )
+    .unwrap();
+    l.handle_frame(t + 1, &ap_frame(lpn)).unwrap();
+    let p = l.pose().unwrap();
+    assert_eq!(p.source, PoseSource::LocalPositionAttitude);
+    assert_eq!((p.pose.x, p.pose.y), (2.0, 1.0));
+    assert!((p.pose.yaw - core::f32::consts::FRAC_PI_2).abs() < 1e-6);
+}
+
+#[test]
+fn statustext_is_passed_on() {
+    let mut l = connected(LinkConfig::default());
+    let st = STATUSTEXT_DATA {
+        severity: MavSeverity::MAV_SEVERITY_WARNING,
+        text: "Offboard rejected".into(),
+    };
+    l.handle_frame(1, &ap_frame(MavMessage::STATUSTEXT(st)))
+        .unwrap();
+    let p = l.poll(2);
+    let Some(Event::StatusText { severity, text }) = p
+        .events
+        .iter()
+        .find(|e| matches!(e, Event::StatusText { .. }))
+    else {
+        panic!("no status text event");
+    };
+    assert_eq!(*severity, MavSeverity::MAV_SEVERITY_WARNING);
+    assert!(text.starts_with(b"Offboard rejected"));
+}
+
+#[test]
+fn with_signing_required_unsigned_and_bad_frames_are_rejected() {
+    let signing = SigningConfig {
+        key: crate::signing::SigningKey([9; 32]),
+        link_id: 0,
+        timestamp_at_t0: 0,
+        require_signed_incoming: true,
+    };
+    let mut l = link(LinkConfig {
+        signing: Some(signing),
+        ..Default::default()
+    });
+    let mut hb = ap_heartbeat(Px4Mode::HOLD, false);
+    assert_eq!(l.handle_frame(0, &hb), Err(Ignored::Unsigned));
+    hb.signature = SignatureCheck::BadSignature;
+    assert_eq!(l.handle_frame(0, &hb), Err(Ignored::BadSignature));
+    hb.signature = SignatureCheck::Replayed;
+    assert_eq!(l.handle_frame(0, &hb), Err(Ignored::Replayed));
+    assert_eq!(l.state(), LinkState::Disconnected);
+    assert_eq!(l.stats().signature_rejected, 3);
+    hb.signature = SignatureCheck::Valid;
+    l.handle_frame(0, &hb).unwrap();
+    assert_eq!(l.state(), LinkState::Connected);
+}
+
+#[test]
+fn late_polls_do_not_burst() {
+    let mut l = streaming(LinkConfig::default());
+    l.poll(0);
+    let p = l.poll(700 * MS);
+    assert_eq!(setpoints(&p).len(), 1);
+    let p = l.poll(720 * MS);
+    assert!(setpoints(&p).is_empty());
+    let p = l.poll(750 * MS);
+    assert_eq!(setpoints(&p).len(), 1);
+}
+
+#[test]
+fn event_queue_overflow_drops_oldest_and_counts() {
+    let mut l = connected(LinkConfig::default());
+    let st = STATUSTEXT_DATA {
+        severity: MavSeverity::MAV_SEVERITY_INFO,
+        text: "x".into(),
+    };
+    for i in 0..(EVENT_QUEUE as u64 + 5) {
+        l.handle_frame(i, &ap_frame(MavMessage::STATUSTEXT(st.clone())))
+            .unwrap();
+    }
+    let p = l.poll(100);
+    assert_eq!(p.events.len(), EVENT_QUEUE);
+    assert_eq!(l.stats().events_dropped, 6);
+}
