@@ -19,11 +19,18 @@ pub mod px4;
 pub mod signing;
 pub mod wire;
 
+#[cfg(feature = "std")]
+pub mod bridge;
+#[cfg(feature = "std")]
+pub mod sim;
+#[cfg(feature = "std")]
+pub mod transport;
+
 pub use convert::{Limits, Sanitized, VelocityCommand};
 pub use link::{Event, Link, LinkConfig, LinkState, Poll, TransitionError};
 pub use px4::Px4Mode;
 pub use signing::{SigningConfig, SigningKey};
-pub use wire::{Encoder, Frame, FrameParser, ParserStats};
+pub use wire::{Codec, Encoder, Frame, FrameParser, ParserStats};
 
 /// The `mavlink` crate's common dialect, re-exported so callers use the same version.
 pub use mavlink::dialects::common;

@@ -355,6 +355,45 @@ pub fn parse_all(
     }
 }
 
+/// Parser, encoder and optional signer of one MAVLink endpoint, bundled: bytes in,
+/// frames out, and messages in, bytes out.
+#[derive(Debug, Clone)]
+pub struct Codec {
+    parser: FrameParser,
+    encoder: Encoder,
+    signer: Option<Signer>,
+}
+
+impl Codec {
+    /// A codec sending as `(system_id, component_id)`, signing with `signing` if given.
+    pub fn new(
+        system_id: u8,
+        component_id: u8,
+        signing: Option<crate::signing::SigningConfig>,
+    ) -> Self {
+        Self {
+            parser: FrameParser::new(),
+            encoder: Encoder::new(system_id, component_id),
+            signer: signing.map(Signer::new),
+        }
+    }
+
+    /// Packs (and signs) `msg` at link time `t_us`.
+    pub fn encode(&mut self, t_us: u64, msg: &MavMessage) -> EncodedFrame {
+        self.encoder.encode(msg, self.signer.as_mut(), t_us)
+    }
+
+    /// Finds every frame in `bytes` (continuing any frame split across calls).
+    pub fn decode(&mut self, bytes: &[u8], on_frame: impl FnMut(Frame)) {
+        parse_all(&mut self.parser, bytes, self.signer.as_mut(), on_frame);
+    }
+
+    /// What the parser skipped so far.
+    pub fn parser_stats(&self) -> ParserStats {
+        self.parser.stats()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
