@@ -1,3 +1,11 @@
 #![doc = include_str!("../README.md")]
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]
+
+pub mod camera;
+pub mod geom;
+pub mod lidar;
+pub mod person;
+pub mod rng;
+pub mod vehicle;
+pub mod world;
