@@ -23,6 +23,15 @@ pub enum BridgeError {
     /// The transport could not be opened.
     #[error(transparent)]
     Transport(#[from] TransportError),
+    /// Receiving from the transport failed (not a timeout).
+    #[error("link I/O on {what}: {source}")]
+    Io {
+        /// The endpoint, as text.
+        what: std::string::String,
+        /// The OS error.
+        #[source]
+        source: io::Error,
+    },
 }
 
 /// A component that sent us a heartbeat.

@@ -22,6 +22,8 @@ pub mod wire;
 #[cfg(feature = "std")]
 pub mod bridge;
 #[cfg(feature = "std")]
+pub mod probe;
+#[cfg(feature = "std")]
 pub mod sim;
 #[cfg(feature = "std")]
 pub mod transport;
