@@ -5,7 +5,10 @@
 pub mod camera;
 pub mod geom;
 pub mod lidar;
+pub mod metrics;
 pub mod person;
+pub mod report;
 pub mod rng;
+pub mod scenario;
 pub mod vehicle;
 pub mod world;

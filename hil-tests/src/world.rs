@@ -229,7 +229,7 @@ impl Mine {
                 name: "spur to A",
                 section: Section::Roundel,
                 centre_line: spur,
-                width: 6.0,
+                width: 7.0,
                 height: 4.0,
             },
             Gallery {
