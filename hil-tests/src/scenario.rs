@@ -144,10 +144,6 @@ pub fn ci_lidar() -> LidarConfig {
     c
 }
 
-fn ring_angle(p: V2) -> f64 {
-    p.y.atan2(p.x)
-}
-
 /// The path from B to A: the entrance, a quarter of the roundel, the spur.
 pub fn path_b_a(m: &Mine) -> Vec<V2> {
     let mut p: Vec<V2> = m.galleries[0].centre_line.iter().rev().copied().collect();
@@ -500,6 +496,10 @@ mod tests {
         }
         let demo = by_name("demo").map(|s| s.duration_s()).unwrap_or(0.0);
         assert!((50.0..=70.0).contains(&demo), "{demo}");
+    }
+
+    fn ring_angle(p: V2) -> f64 {
+        p.y.atan2(p.x)
     }
 
     #[test]
