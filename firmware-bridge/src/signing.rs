@@ -36,6 +36,20 @@ impl SigningKey {
         Self(key)
     }
 
+    /// Parses 64 hex digits (as `mavlink.signing_key_hex` holds the key); `None` otherwise.
+    pub fn from_hex(hex: &str) -> Option<Self> {
+        let b = hex.as_bytes();
+        if b.len() != 64 {
+            return None;
+        }
+        let digit = |c: u8| (c as char).to_digit(16).map(|d| d as u8);
+        let mut key = [0u8; 32];
+        for (i, k) in key.iter_mut().enumerate() {
+            *k = (digit(b[2 * i])? << 4) | digit(b[2 * i + 1])?;
+        }
+        Some(Self(key))
+    }
+
     /// The 48-bit signature of `frame` (STX through CRC), `link_id` and `timestamp`.
     pub fn signature(&self, frame: &[u8], link_id: u8, timestamp: u64) -> [u8; 6] {
         let mut h = Sha256::new();
@@ -212,6 +226,16 @@ mod tests {
         let mut tr2 = [0u8; SIGNATURE_LEN];
         other.sign(20, &frame, &mut tr2);
         assert_eq!(rx.check(1, 1, &frame, &tr2), SignatureCheck::BadSignature);
+    }
+
+    #[test]
+    fn hex_keys_parse() {
+        let hex = "000102030405060708090a0b0c0d0e0f101112131415161718191A1B1C1D1E1F";
+        let k = SigningKey::from_hex(hex).unwrap_or(SigningKey([0xFF; 32]));
+        assert_eq!(k.0[1], 1);
+        assert_eq!(k.0[31], 0x1F);
+        assert!(SigningKey::from_hex(&hex[..62]).is_none());
+        assert!(SigningKey::from_hex(&hex.replace('0', "g")).is_none());
     }
 
     #[test]
