@@ -1,3 +1,9 @@
 #![doc = include_str!("../README.md")]
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]
+
+pub mod events;
+pub mod fusion;
+pub mod lidar;
+pub mod replay;
+pub mod ros;
