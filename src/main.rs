@@ -24,6 +24,9 @@ enum Command {
     /// Check a configuration or print the defaults.
     #[command(subcommand)]
     Config(cmd::config::Command),
+    /// Talk to the autopilot over MAVLink 2 (`probe` a new robot first).
+    #[command(subcommand)]
+    Mavlink(cmd::mavlink::Command),
 }
 
 fn main() -> ExitCode {
@@ -32,6 +35,7 @@ fn main() -> ExitCode {
         .map_err(anyhow::Error::from)
         .and_then(|cfg| match cli.command {
             Command::Config(c) => cmd::config::run(c, &cfg),
+            Command::Mavlink(c) => cmd::mavlink::run(c, &cfg),
         });
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -119,12 +119,12 @@ pub struct Camera {
 
 impl Default for Camera {
     fn default() -> Self {
-        // Prophesee EVK4 (IMX636, 1280x720, 4.86 um pixels) behind an 8 mm lens.
+        // Prophesee EVK4 (IMX636, 1280x720, 4.86 um pixels) behind a 4 mm lens.
         Self {
             width: 1280,
             height: 720,
-            fx: 1646.0,
-            fy: 1646.0,
+            fx: 823.0,
+            fy: 823.0,
             cx: 640.0,
             cy: 360.0,
             mount: Mount {
