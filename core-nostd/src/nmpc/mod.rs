@@ -1,1 +1,643 @@
-//! Nonlinear model-predictive control of a differential-drive robot (in progress).
+//! Nonlinear model-predictive control of a differential-drive robot following a person:
+//! a unicycle over a fixed horizon, bounded inputs, per-step rate limits and a hard
+//! standoff from the person's predicted path, solved in bounded time.
+//!
+//! The method (written out in `docs/nmpc.md`): sequential quadratic programming with
+//! real-time iterations. Each iteration linearises the exact discrete unicycle about
+//! the warm-started trajectory, takes the standoff as the tangent half-plane of the
+//! keep-out disc (an inner approximation), and solves the resulting QP with ADMM whose
+//! equality step is a Riccati sweep ([`qp`]). Everything lives in fixed arrays sized by
+//! the horizon `N`; iteration counts are capped by [`NmpcParams`].
+
+// Index loops over the fixed horizon read like the equations in docs/nmpc.md.
+#![allow(clippy::needless_range_loop)]
+
+pub mod model;
+pub mod qp;
+
+use nalgebra::{RealField, SVector};
+
+use crate::error::{CoreError, finite};
+use crate::reference::{PersonPrediction, Reference};
+use crate::types::{Point2, Pose2, wrap_angle};
+use model::{InputVec, StateVec, cst, step, step_jacobians};
+use qp::{Admm, LinearQp, QpSettings, QpStatus};
+
+/// The default horizon: 40 steps of 50 ms, 2 s.
+pub const DEFAULT_HORIZON: usize = 40;
+
+/// Weights, bounds, step and iteration caps of the controller.
+///
+/// The cost is `½ Σ` of the weights times squared errors (see `docs/nmpc.md`).
+/// Defaults suit a Pioneer 3-AT class skid-steer robot following at walking pace.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NmpcParams {
+    /// Step length in seconds (default 0.05).
+    pub dt: f32,
+    /// Weight on squared position error per step, 1/m² (default 4).
+    pub w_position: f32,
+    /// Weight on squared heading error per step, 1/rad² (default 0.5).
+    pub w_heading: f32,
+    /// Multiplier of the position and heading weights at the last step (default 10).
+    pub w_terminal: f32,
+    /// Weight on squared linear speed, the input effort (default 0.05).
+    pub w_v: f32,
+    /// Weight on squared angular speed, the input effort (default 0.05).
+    pub w_omega: f32,
+    /// Weight on the squared per-step change of v (default 20).
+    pub w_dv: f32,
+    /// Weight on the squared per-step change of ω (default 5).
+    pub w_domega: f32,
+    /// Least linear speed, m/s; negative allows reversing (default −0.5).
+    pub v_min: f32,
+    /// Greatest linear speed, m/s (default 1.2).
+    pub v_max: f32,
+    /// Greatest angular speed magnitude, rad/s (default 1.5).
+    pub omega_max: f32,
+    /// Greatest change of v per step, m/s (default 0.1, i.e. 2 m/s² at 50 ms).
+    pub dv_max: f32,
+    /// Greatest change of ω per step, rad/s (default 0.15, i.e. 3 rad/s² at 50 ms).
+    pub domega_max: f32,
+    /// Extra distance added to the standoff inside the optimiser, metres, to absorb the
+    /// linearisation of the dynamics (default 0.05).
+    pub standoff_margin: f32,
+    /// Exact-penalty weight per metre of standoff intrusion per step (default 200).
+    pub standoff_penalty: f32,
+    /// Whether the goal moves with the person's predicted velocity over the horizon
+    /// (default true), so the robot follows without lag.
+    pub goal_follows_person: bool,
+    /// Most SQP iterations per solve (default 2; 1 is the classic real-time iteration).
+    pub max_sqp_iterations: u32,
+    /// The SQP stops when no planned input moves by more than this (default 1e-3).
+    pub sqp_tolerance: f32,
+    /// Settings of the QP solver (iteration cap, tolerances, ρ).
+    pub qp: QpSettings,
+}
+
+impl Default for NmpcParams {
+    fn default() -> Self {
+        Self {
+            dt: 0.05,
+            w_position: 4.0,
+            w_heading: 0.5,
+            w_terminal: 10.0,
+            w_v: 0.05,
+            w_omega: 0.05,
+            w_dv: 20.0,
+            w_domega: 5.0,
+            v_min: -0.5,
+            v_max: 1.2,
+            omega_max: 1.5,
+            dv_max: 0.1,
+            domega_max: 0.15,
+            standoff_margin: 0.05,
+            standoff_penalty: 200.0,
+            goal_follows_person: true,
+            max_sqp_iterations: 2,
+            sqp_tolerance: 1e-3,
+            qp: QpSettings::default(),
+        }
+    }
+}
+
+fn positive(v: f32, name: &'static str) -> Result<(), CoreError> {
+    if finite(v, name)? > 0.0 {
+        Ok(())
+    } else {
+        Err(CoreError::InvalidParameter(name))
+    }
+}
+
+fn non_negative(v: f32, name: &'static str) -> Result<(), CoreError> {
+    if finite(v, name)? >= 0.0 {
+        Ok(())
+    } else {
+        Err(CoreError::InvalidParameter(name))
+    }
+}
+
+impl NmpcParams {
+    /// Checks every parameter against its documented range, naming the first bad one.
+    pub fn validate(&self) -> Result<(), CoreError> {
+        positive(self.dt, "dt")?;
+        if self.dt > 1.0 {
+            return Err(CoreError::InvalidParameter("dt"));
+        }
+        non_negative(self.w_position, "w_position")?;
+        non_negative(self.w_heading, "w_heading")?;
+        non_negative(self.w_terminal, "w_terminal")?;
+        non_negative(self.w_v, "w_v")?;
+        non_negative(self.w_omega, "w_omega")?;
+        positive(self.w_dv, "w_dv")?;
+        positive(self.w_domega, "w_domega")?;
+        finite(self.v_min, "v_min")?;
+        finite(self.v_max, "v_max")?;
+        if self.v_min > 0.0 {
+            return Err(CoreError::InvalidParameter("v_min"));
+        }
+        if self.v_max < 0.0 || self.v_max <= self.v_min {
+            return Err(CoreError::InvalidParameter("v_max"));
+        }
+        positive(self.omega_max, "omega_max")?;
+        positive(self.dv_max, "dv_max")?;
+        positive(self.domega_max, "domega_max")?;
+        non_negative(self.standoff_margin, "standoff_margin")?;
+        positive(self.standoff_penalty, "standoff_penalty")?;
+        if self.max_sqp_iterations == 0 || self.max_sqp_iterations > 20 {
+            return Err(CoreError::InvalidParameter("max_sqp_iterations"));
+        }
+        positive(self.sqp_tolerance, "sqp_tolerance")?;
+        let q = &self.qp;
+        if q.max_iterations == 0 || q.max_iterations > 100_000 {
+            return Err(CoreError::InvalidParameter("qp.max_iterations"));
+        }
+        if q.check_every == 0 {
+            return Err(CoreError::InvalidParameter("qp.check_every"));
+        }
+        positive(q.eps_abs, "qp.eps_abs")?;
+        non_negative(q.eps_rel, "qp.eps_rel")?;
+        if !(finite(q.alpha, "qp.alpha")? > 0.0 && q.alpha < 2.0) {
+            return Err(CoreError::InvalidParameter("qp.alpha"));
+        }
+        positive(q.rho, "qp.rho")?;
+        positive(q.rho_min, "qp.rho_min")?;
+        positive(q.rho_max, "qp.rho_max")?;
+        if q.rho_min > q.rho_max {
+            return Err(CoreError::InvalidParameter("qp.rho_max"));
+        }
+        Ok(())
+    }
+}
+
+/// A velocity command of the unicycle.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Twist<T> {
+    /// Linear speed along the robot's heading, m/s.
+    pub v: T,
+    /// Angular speed, rad/s, counter-clockwise.
+    pub omega: T,
+}
+
+/// A planned pose of the robot (world frame; yaw unwrapped from the current heading).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct PlanPose<T> {
+    /// World x, metres.
+    pub x: T,
+    /// World y, metres.
+    pub y: T,
+    /// Heading, radians, continuous from the current yaw (not wrapped).
+    pub yaw: T,
+}
+
+/// What the controller aims at: a goal pose (optionally moving) and the person to keep
+/// away from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Target {
+    /// The pose to reach (world frame).
+    pub goal: Pose2,
+    /// Velocity at which the goal moves over the horizon (world frame, m/s); used
+    /// when [`NmpcParams::goal_follows_person`] is false or there is no person.
+    pub goal_velocity: Point2,
+    /// The person's constant-velocity prediction; `None` removes the standoff.
+    pub person: Option<PersonPrediction>,
+    /// The distance to keep from the person's predicted positions, metres.
+    pub standoff: f32,
+}
+
+impl From<&Reference> for Target {
+    fn from(r: &Reference) -> Self {
+        Self {
+            goal: r.goal,
+            goal_velocity: Point2::default(),
+            person: r.person,
+            standoff: r.standoff,
+        }
+    }
+}
+
+/// How a solve ended. Every status comes with a finite, admissible command.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SolveStatus {
+    /// The SQP step and the QP residuals met their tolerances.
+    Converged,
+    /// An iteration cap was reached first; the plan is the best iterate, admissible.
+    IterationLimit,
+    /// No admissible plan keeps the standoff from the predicted person: the plan is the
+    /// one that intrudes least (it brakes and backs away as the bounds allow).
+    Infeasible,
+    /// The numerics failed (a non-finite value or a failed factorisation): the command
+    /// is the safe fallback (brake within the rate limits, backing off if the person
+    /// is close ahead), and the warm start is reset.
+    NumericalError,
+}
+
+/// The result of one solve.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Solution<T, const N: usize> {
+    /// How the solve ended.
+    pub status: SolveStatus,
+    /// SQP iterations performed.
+    pub sqp_iterations: u32,
+    /// ADMM iterations performed, summed over the SQP iterations.
+    pub qp_iterations: u32,
+    /// The objective (tracking, effort and rate terms) of the plan, on the nonlinear model.
+    pub cost: T,
+    /// Least distance from a planned position to the person's predicted position at the
+    /// same step, metres (infinite without a person).
+    pub min_distance: T,
+    /// Greatest intrusion into the standoff over the plan, metres (0 when kept).
+    pub max_violation: T,
+    /// The command to apply now: the first planned input.
+    pub command: Twist<T>,
+    /// The planned inputs, one per step.
+    pub inputs: [Twist<T>; N],
+    /// The planned poses after each step (the nonlinear model rolled out).
+    pub states: [PlanPose<T>; N],
+}
+
+/// The controller: parameters and a workspace made once, solved every cycle.
+#[derive(Debug, Clone)]
+pub struct Nmpc<T: RealField + Copy, const N: usize = DEFAULT_HORIZON> {
+    params: NmpcParams,
+    qp: LinearQp<T, N>,
+    admm: Admm<T, N>,
+    zbar: [StateVec<T>; N],
+    dubar: [InputVec<T>; N],
+    ubar: [InputVec<T>; N],
+    warm: Option<[InputVec<T>; N]>,
+    person: [SVector<T, 2>; N],
+    goal: [StateVec<T>; N],
+}
+
+/// Clamps without the panics of the std `clamp` on odd bounds.
+#[inline]
+fn clampt<T: RealField + Copy>(x: T, lo: T, hi: T) -> T {
+    if x < lo {
+        lo
+    } else if x > hi {
+        hi
+    } else {
+        x
+    }
+}
+
+fn check_target(t: &Target) -> Result<(), CoreError> {
+    t.goal.validate()?;
+    if !t.goal_velocity.is_finite() {
+        return Err(CoreError::NonFinite("goal velocity"));
+    }
+    if let Some(p) = &t.person {
+        if !p.position.is_finite() {
+            return Err(CoreError::NonFinite("person position"));
+        }
+        if !p.velocity.is_finite() {
+            return Err(CoreError::NonFinite("person velocity"));
+        }
+    }
+    if finite(t.standoff, "standoff")? < 0.0 {
+        return Err(CoreError::InvalidParameter("standoff"));
+    }
+    Ok(())
+}
+
+impl<T: RealField + Copy, const N: usize> Nmpc<T, N> {
+    /// A controller with validated parameters; the workspace is allocated here, once.
+    pub fn new(params: NmpcParams) -> Result<Self, CoreError> {
+        const { assert!(N >= 2 && N <= 400, "horizon must be 2..=400 steps") };
+        params.validate()?;
+        Ok(Self {
+            params,
+            qp: LinearQp::zeroed(),
+            admm: Admm::new(),
+            zbar: [StateVec::zeros(); N],
+            dubar: [InputVec::zeros(); N],
+            ubar: [InputVec::zeros(); N],
+            warm: None,
+            person: [SVector::zeros(); N],
+            goal: [StateVec::zeros(); N],
+        })
+    }
+
+    /// The parameters in use.
+    pub fn params(&self) -> &NmpcParams {
+        &self.params
+    }
+
+    /// Forgets the warm start (after a reset, a long pause, or a jump in the state).
+    pub fn reset(&mut self) {
+        self.warm = None;
+        self.admm.reset_multipliers();
+    }
+
+    /// The QP of the last SQP iteration (for inspection and for cross-checks).
+    pub fn last_qp(&self) -> &LinearQp<T, N> {
+        &self.qp
+    }
+
+    fn input_bounds(&self) -> (InputVec<T>, InputVec<T>, InputVec<T>) {
+        let p = &self.params;
+        (
+            InputVec::new(cst(p.v_min), cst(-p.omega_max)),
+            InputVec::new(cst(p.v_max), cst(p.omega_max)),
+            InputVec::new(cst(p.dv_max), cst(p.domega_max)),
+        )
+    }
+
+    /// Makes `ubar` admissible: each input within the rate limits of the one before
+    /// (starting from `a0`), then within the bounds; fills `dubar`.
+    fn make_admissible(&mut self, a0: &InputVec<T>) {
+        let (lo, hi, rate) = self.input_bounds();
+        let mut prev = *a0;
+        for k in 0..N {
+            let mut u = self.ubar[k];
+            for i in 0..2 {
+                let x = if u[i].is_finite() { u[i] } else { prev[i] };
+                u[i] = clampt(
+                    clampt(x, prev[i] - rate[i], prev[i] + rate[i]),
+                    lo[i],
+                    hi[i],
+                );
+            }
+            self.dubar[k] = u - prev;
+            self.ubar[k] = u;
+            prev = u;
+        }
+    }
+
+    fn rollout(&mut self, z0: &StateVec<T>) {
+        let dt: T = cst(self.params.dt);
+        let mut z = *z0;
+        for k in 0..N {
+            z = step(&z, &self.ubar[k], dt);
+            self.zbar[k] = z;
+        }
+    }
+
+    /// The objective of the current `zbar`/`dubar` on the nonlinear model.
+    fn objective(&self) -> T {
+        let p = &self.params;
+        let half: T = cst(0.5);
+        let (wp, wh, wt): (T, T, T) = (cst(p.w_position), cst(p.w_heading), cst(p.w_terminal));
+        let (wv, ww, wdv, wdw): (T, T, T, T) =
+            (cst(p.w_v), cst(p.w_omega), cst(p.w_dv), cst(p.w_domega));
+        let mut f = T::zero();
+        for k in 0..N {
+            let z = &self.zbar[k];
+            let g = &self.goal[k];
+            let m = if k == N - 1 { wt } else { T::one() };
+            let ex = z[0] - g[0];
+            let ey = z[1] - g[1];
+            let eh = z[2] - g[2];
+            f += half * m * (wp * (ex * ex + ey * ey) + wh * eh * eh);
+            f += half * (wv * z[3] * z[3] + ww * z[4] * z[4]);
+            let d = &self.dubar[k];
+            f += half * (wdv * d[0] * d[0] + wdw * d[1] * d[1]);
+        }
+        f
+    }
+
+    /// Least distance to the person over the plan and the greatest intrusion.
+    fn distances(&self, has_person: bool, standoff: T) -> (T, T) {
+        if !has_person {
+            return (cst(f32::INFINITY), T::zero());
+        }
+        let mut dmin: T = cst(f32::INFINITY);
+        for k in 0..N {
+            let dx = self.zbar[k][0] - self.person[k][0];
+            let dy = self.zbar[k][1] - self.person[k][1];
+            dmin = dmin.min((dx * dx + dy * dy).sqrt());
+        }
+        (dmin, (standoff - dmin).max(T::zero()))
+    }
+
+    /// Fills the QP from the linearisation about `zbar`/`dubar`.
+    fn linearize(&mut self, z0: &StateVec<T>, has_person: bool, standoff: T) {
+        let p = &self.params;
+        let dt: T = cst(p.dt);
+        let (wp, wh, wt): (T, T, T) = (cst(p.w_position), cst(p.w_heading), cst(p.w_terminal));
+        let (wv, ww): (T, T) = (cst(p.w_v), cst(p.w_omega));
+        let (lo, hi, rate) = self.input_bounds();
+        let qp = &mut self.qp;
+        qp.z0 = *z0;
+        qp.r_diag = InputVec::new(cst(p.w_dv), cst(p.w_domega));
+        qp.du_min = -rate;
+        qp.du_max = rate;
+        qp.u_min = lo;
+        qp.u_max = hi;
+        qp.penalty = cst(p.standoff_penalty);
+        let keep = standoff + cst(p.standoff_margin);
+        let tiny: T = cst(1e-6);
+        let mut prev = *z0;
+        for k in 0..N {
+            let (next, a, b) = step_jacobians(&prev, &self.dubar[k], dt);
+            qp.a[k] = a;
+            qp.b[k] = b;
+            qp.c[k] = next - a * prev - b * self.dubar[k];
+            let m = if k == N - 1 { wt } else { T::one() };
+            let g = &self.goal[k];
+            qp.q_diag[k] = StateVec::new(m * wp, m * wp, m * wh, wv, ww);
+            qp.q_lin[k] = StateVec::new(
+                -m * wp * g[0],
+                -m * wp * g[1],
+                -m * wh * g[2],
+                T::zero(),
+                T::zero(),
+            );
+            qp.active[k] = has_person;
+            if has_person {
+                let o = self.person[k];
+                let zb = &self.zbar[k];
+                let mut n = SVector::<T, 2>::new(zb[0] - o[0], zb[1] - o[1]);
+                let len = n.norm();
+                if !len.is_finite() || len <= tiny {
+                    // The plan sits on the person: push away from the start position, or
+                    // straight back along the heading when that coincides too.
+                    n = SVector::<T, 2>::new(z0[0] - o[0], z0[1] - o[1]);
+                    if n.norm() <= tiny {
+                        let (s, c) = z0[2].sin_cos();
+                        n = SVector::<T, 2>::new(-c, -s);
+                    }
+                }
+                let len = n.norm();
+                n /= len;
+                // A plan cannot cross the keep-out disc without entering it: when the
+                // predicted person would pass through the plan, the side flips between
+                // two steps; keep the side of the step before, so every row agrees on
+                // which way to give way.
+                if k > 0 && qp.active[k - 1] && n.dot(&qp.normal[k - 1]) < T::zero() {
+                    n = qp.normal[k - 1];
+                }
+                qp.normal[k] = n;
+                qp.lower[k] = keep + n.dot(&o);
+            }
+            prev = next;
+        }
+    }
+
+    /// The safe fallback plan: brake (or back off from a close person ahead) and stop
+    /// turning, within the rate limits.
+    fn fallback(&mut self, z0: &StateVec<T>, has_person: bool, standoff: T) {
+        let (lo, hi, rate) = self.input_bounds();
+        let mut v_goal = T::zero();
+        if has_person {
+            let o = self.person[0];
+            let (s, c) = z0[2].sin_cos();
+            let ahead = (o[0] - z0[0]) * c + (o[1] - z0[1]) * s;
+            let dist = ((o[0] - z0[0]) * (o[0] - z0[0]) + (o[1] - z0[1]) * (o[1] - z0[1])).sqrt();
+            let close = dist < standoff + cst(self.params.standoff_margin);
+            if close && ahead > T::zero() {
+                v_goal = lo[0];
+            } else if close && ahead < T::zero() {
+                v_goal = hi[0];
+            }
+        }
+        let mut prev = InputVec::new(z0[3], z0[4]);
+        for k in 0..N {
+            let v = clampt(v_goal, prev[0] - rate[0], prev[0] + rate[0]);
+            let w = clampt(T::zero(), prev[1] - rate[1], prev[1] + rate[1]);
+            self.ubar[k] = InputVec::new(v, w);
+            prev = self.ubar[k];
+        }
+        let a0 = InputVec::new(z0[3], z0[4]);
+        self.make_admissible(&a0);
+        self.rollout(z0);
+    }
+
+    /// One control cycle: the plan from the robot's pose and previous command towards
+    /// the target.
+    ///
+    /// `Err` only for non-finite inputs or a negative standoff; every other outcome is
+    /// a [`SolveStatus`] with a finite command inside every bound. A previous command
+    /// outside the bounds is first clamped into them; the rate limits then apply from
+    /// the clamped value.
+    pub fn solve(
+        &mut self,
+        pose: &Pose2,
+        u_prev: Twist<f32>,
+        target: &Target,
+    ) -> Result<Solution<T, N>, CoreError> {
+        pose.validate()?;
+        finite(u_prev.v, "previous v")?;
+        finite(u_prev.omega, "previous omega")?;
+        check_target(target)?;
+        let p = self.params;
+        // Work relative to the current position so f32 keeps its precision far from the origin.
+        let origin = pose.position();
+        let a0 = InputVec::<T>::new(
+            cst(u_prev.v.clamp(p.v_min, p.v_max)),
+            cst(u_prev.omega.clamp(-p.omega_max, p.omega_max)),
+        );
+        let z0 = StateVec::<T>::new(T::zero(), T::zero(), cst(pose.yaw), a0[0], a0[1]);
+        let standoff: T = cst(target.standoff);
+        let has_person = target.person.is_some();
+        let goal_yaw = pose.yaw + wrap_angle(target.goal.yaw - pose.yaw);
+        let gv = match (&target.person, p.goal_follows_person) {
+            (Some(person), true) => person.velocity,
+            _ => target.goal_velocity,
+        };
+        let g0 = target.goal.position() - origin;
+        for k in 0..N {
+            let t = p.dt * (k + 1) as f32;
+            let g = g0 + gv.scale(t);
+            self.goal[k] = StateVec::new(cst(g.x), cst(g.y), cst(goal_yaw), T::zero(), T::zero());
+            if let Some(person) = &target.person {
+                let o = person.at(t) - origin;
+                self.person[k] = SVector::<T, 2>::new(cst(o.x), cst(o.y));
+            }
+        }
+        // Warm start: the previous plan shifted by one step, or hold the last command.
+        match &self.warm {
+            Some(w) => {
+                for k in 0..N {
+                    self.ubar[k] = w[(k + 1).min(N - 1)];
+                }
+                self.admm.shift_multipliers();
+            }
+            None => {
+                self.ubar = [a0; N];
+                self.admm.reset_multipliers();
+            }
+        }
+        self.make_admissible(&a0);
+        self.rollout(&z0);
+
+        let mut status = SolveStatus::IterationLimit;
+        let mut sqp_iterations = 0;
+        let mut qp_iterations = 0;
+        for _ in 0..p.max_sqp_iterations {
+            sqp_iterations += 1;
+            self.linearize(&z0, has_person, standoff);
+            self.admm.init_split(&self.qp, &self.zbar, &self.dubar);
+            let report = self.admm.solve(&self.qp, &p.qp);
+            qp_iterations += report.iterations;
+            if report.status == QpStatus::NumericalError {
+                status = SolveStatus::NumericalError;
+                break;
+            }
+            let mut moved = T::zero();
+            for k in 0..N {
+                let u = InputVec::new(self.admm.z[k][3], self.admm.z[k][4]);
+                moved = moved.max((u - self.ubar[k]).amax());
+                self.ubar[k] = u;
+            }
+            self.make_admissible(&a0);
+            self.rollout(&z0);
+            if !moved.is_finite() {
+                status = SolveStatus::NumericalError;
+                break;
+            }
+            if moved <= cst(p.sqp_tolerance) && report.status == QpStatus::Solved {
+                status = SolveStatus::Converged;
+                break;
+            }
+        }
+        let mut cost = self.objective();
+        let finite_plan =
+            cost.is_finite() && self.zbar.iter().all(|z| z.iter().all(|x| x.is_finite()));
+        if status == SolveStatus::NumericalError || !finite_plan {
+            status = SolveStatus::NumericalError;
+            self.fallback(&z0, has_person, standoff);
+            self.reset();
+            cost = self.objective();
+        } else {
+            self.warm = Some(self.ubar);
+        }
+        let (min_distance, max_violation) = self.distances(has_person, standoff);
+        if status != SolveStatus::NumericalError && max_violation > cst(1e-3) {
+            status = SolveStatus::Infeasible;
+        }
+        let ox: T = cst(origin.x);
+        let oy: T = cst(origin.y);
+        let mut inputs = [Twist {
+            v: T::zero(),
+            omega: T::zero(),
+        }; N];
+        let mut states = [PlanPose {
+            x: T::zero(),
+            y: T::zero(),
+            yaw: T::zero(),
+        }; N];
+        for k in 0..N {
+            inputs[k] = Twist {
+                v: self.ubar[k][0],
+                omega: self.ubar[k][1],
+            };
+            states[k] = PlanPose {
+                x: self.zbar[k][0] + ox,
+                y: self.zbar[k][1] + oy,
+                yaw: self.zbar[k][2],
+            };
+        }
+        Ok(Solution {
+            status,
+            sqp_iterations,
+            qp_iterations,
+            cost,
+            min_distance,
+            max_violation,
+            command: inputs[0],
+            inputs,
+            states,
+        })
+    }
+}
