@@ -115,8 +115,9 @@ pub struct Frame<'a> {
     pub cam_end: SensorPose,
     /// LiDARs lighting the scene.
     pub sources: &'a [LightSource],
-    /// Helmet lamp shining at the camera in this window.
-    pub glare: bool,
+    /// The helmet lamp's direction (world yaw) while the person looks back at the
+    /// robot; `None` when the lamp points away from the camera.
+    pub glare: Option<f64>,
 }
 
 impl CameraConfig {
@@ -201,10 +202,10 @@ pub fn render_window(
     // Flickering lamps: the helmet lamp during glare, the entrance's roof lamps.
     let p = &frame.actors.person;
     let mut lamps: Vec<(V2, f64, f64)> = Vec::new();
-    if frame.glare {
-        let lamp = p.position + V2::from_angle(p.heading) * 0.15;
+    if let Some(lamp_yaw) = frame.glare {
+        let lamp = p.position + V2::from_angle(lamp_yaw) * 0.15;
         let to_cam = (cam.origin - lamp).unit();
-        if V2::from_angle(p.heading).dot(to_cam) > 0.5 {
+        if V2::from_angle(lamp_yaw).dot(to_cam) > 0.5 {
             lamps.push((lamp, frame.vest.lamp_height, 40.0));
         }
     }
@@ -549,7 +550,7 @@ mod tests {
             cam_start: cam,
             cam_end: cam,
             sources: &src,
-            glare: false,
+            glare: None,
         };
         let mut rng = Rng::new(3);
         let mut ev = Vec::new();
@@ -599,7 +600,7 @@ mod tests {
             cam_start: cam,
             cam_end: cam,
             sources: &src,
-            glare: true,
+            glare: Some(PI),
         };
         let mut rng = Rng::new(4);
         let hot = cfg.hot_pixel_sites(&mut rng);

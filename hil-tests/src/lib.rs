@@ -4,9 +4,11 @@
 
 pub mod camera;
 pub mod geom;
+pub mod harness;
 pub mod lidar;
 pub mod metrics;
 pub mod person;
+pub mod pipeline;
 pub mod report;
 pub mod rng;
 pub mod scenario;

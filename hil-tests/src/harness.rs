@@ -1,0 +1,1081 @@
+//! The closed loop: the world and sensors rendered in real formats, fed through the
+//! real decoders and fusion node; the NMPC's command sent by the real MAVLink link over
+//! UDP loopback to a simulated PX4, whose commanded velocity drives the vehicle model.
+//!
+//! One run, on one simulated clock (µs), in 10 ms ticks:
+//! 1. MAVLink: the simulated PX4 publishes HEARTBEAT and ODOMETRY (from the wheel
+//!    odometry, with its drift) and the link answers with heartbeats and setpoints; the
+//!    bytes cross real UDP sockets on 127.0.0.1, optionally losing datagrams.
+//! 2. The vehicle follows the autopilot's commanded velocity (zero outside OFFBOARD).
+//! 3. At the end of each LiDAR revolution the scan (`PointCloud2`, ouster-ros layout)
+//!    and the camera's events for that revolution (EVT 3.0 words in `EventPacket`s
+//!    every 4 ms) are rendered from the recorded truth, CDR-encoded, written to the
+//!    MCAP log, decoded again and fed with the link's pose fixes (`nav_msgs/Odometry`)
+//!    to the fusion node in log-time order — the same order `subtrack replay` reads
+//!    them from the file. The node's newest command goes to the link.
+//!
+//! Nothing from the truth reaches the pipeline except through those messages.
+
+use crate::camera::{CamEvent, CameraConfig, Frame, LightSource, render_window};
+use crate::geom::{V2, wrap};
+use crate::lidar::{Actors, OtherRobot, SensorPose, render_scan};
+use crate::metrics::{self, CycleSample, MetricParams, Metrics, Timing, TruthSample};
+use crate::person::{PersonState, Vest};
+use crate::pipeline::{Evt3Source, NmpcController, detector_config};
+use crate::report::{self, Marker};
+use crate::rng::Rng;
+use crate::scenario::{Fault, Scenario};
+use crate::vehicle::{Odometry, Vehicle, VehicleParams};
+use crate::world::Mine;
+use std::collections::BTreeMap;
+use std::io::{self, Cursor, Seek, Write};
+use std::net::UdpSocket;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+use subtrack_bridge::sim::{SimAutopilot, SimConfig};
+use subtrack_bridge::transport::{Transport, Udp};
+use subtrack_bridge::wire::Codec;
+use subtrack_bridge::{Event as LinkEvent, Link, LinkConfig, LinkState, VelocityCommand};
+use subtrack_core::Pose2;
+use subtrack_core::frames::SensorRig;
+use subtrack_core::nmpc::NmpcParams;
+use subtrack_perception::events::Geometry;
+use subtrack_perception::events::evt3::Encoder;
+use subtrack_perception::fusion::{CycleOutput, FusionNode, FusionParams, Input, default_rig};
+use subtrack_perception::lidar::cloud::{OUSTER_POINT_STEP, ouster_fields};
+use subtrack_perception::replay::{McapLogWriter, WriteError};
+use subtrack_perception::ros::{
+    EventPacket, Header, Odometry as OdomMsg, PointCloud2, Pose as RosPose, schemas,
+};
+use thiserror::Error;
+
+/// Topic of the LiDAR's point clouds (ouster-ros default).
+pub const TOPIC_POINTS: &str = "/ouster/points";
+/// Topic of the event camera's packets (the Prophesee ROS driver's default).
+pub const TOPIC_EVENTS: &str = "/event_camera/events";
+/// Topic of the robot's odometry.
+pub const TOPIC_ODOM: &str = "/odom";
+/// Topic of each fusion cycle's result as the simulator saw it (JSON).
+pub const TOPIC_CYCLE: &str = "/subtrack/sim/cycle";
+/// Topic of the simulation's ground truth (JSON), for scoring replays.
+pub const TOPIC_TRUTH: &str = "/subtrack/sim/truth";
+
+/// Why a run failed to complete.
+#[derive(Debug, Error)]
+pub enum SimError {
+    /// A socket or file operation failed.
+    #[error("{what}: {source}")]
+    Io {
+        /// What was being done.
+        what: String,
+        /// The OS error.
+        #[source]
+        source: io::Error,
+    },
+    /// The loopback MAVLink exchange lost sync (a datagram never arrived).
+    #[error("MAVLink loopback: {0}")]
+    Link(String),
+    /// The pipeline refused a message the simulator produced (a bug on one side).
+    #[error("pipeline: {0}")]
+    Pipeline(String),
+    /// The MCAP log could not be written.
+    #[error("MCAP log: {0}")]
+    Log(#[from] WriteError),
+    /// A parameter was rejected.
+    #[error("configuration: {0}")]
+    Config(String),
+}
+
+fn io_err(what: &str) -> impl FnOnce(io::Error) -> SimError + '_ {
+    move |source| SimError::Io {
+        what: what.to_string(),
+        source,
+    }
+}
+
+/// Where the run's MCAP log goes.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum LogTarget {
+    /// No log.
+    None,
+    /// A file.
+    File(PathBuf),
+    /// In memory, returned in [`RunOutcome::log`] (tests compare bytes).
+    Memory,
+}
+
+/// How to run a scenario.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SimOptions {
+    /// The seed of every random draw.
+    pub seed: u64,
+    /// The log.
+    pub log: LogTarget,
+}
+
+/// A pass/fail check of a run against its scenario's thresholds.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Check {
+    /// What is checked.
+    pub name: String,
+    /// Whether it passed.
+    pub ok: bool,
+    /// The figure and the bound.
+    pub detail: String,
+}
+
+/// Everything a run produced.
+#[derive(Debug, Clone)]
+pub struct RunOutcome {
+    /// Deterministic metrics.
+    pub metrics: Metrics,
+    /// Wall-clock costs.
+    pub timing: Timing,
+    /// Threshold checks.
+    pub checks: Vec<Check>,
+    /// The truth at 100 Hz.
+    pub truth: Vec<TruthSample>,
+    /// Every fusion cycle, scored.
+    pub cycles: Vec<CycleSample>,
+    /// Fault intervals for the report.
+    pub markers: Vec<Marker>,
+    /// The log's bytes, for [`LogTarget::Memory`].
+    pub log: Option<Vec<u8>>,
+}
+
+impl RunOutcome {
+    /// Whether every check passed.
+    pub fn passed(&self) -> bool {
+        self.checks.iter().all(|c| c.ok)
+    }
+
+    /// Metrics, timing and checks as one JSON document.
+    pub fn to_json(&self) -> String {
+        let v = serde_json::json!({
+            "metrics": self.metrics,
+            "timing": self.timing,
+            "checks": self.checks,
+            "passed": self.passed(),
+        });
+        serde_json::to_string_pretty(&v).unwrap_or_default()
+    }
+}
+
+trait WriteSeek: Write + Seek {}
+impl<T: Write + Seek> WriteSeek for T {}
+
+/// An in-memory log the run keeps a handle on.
+#[derive(Clone, Default)]
+struct SharedCursor(std::rc::Rc<std::cell::RefCell<Cursor<Vec<u8>>>>);
+
+impl Write for SharedCursor {
+    fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
+        self.0.borrow_mut().write(buf)
+    }
+    fn flush(&mut self) -> io::Result<()> {
+        Ok(())
+    }
+}
+
+impl Seek for SharedCursor {
+    fn seek(&mut self, pos: io::SeekFrom) -> io::Result<u64> {
+        self.0.borrow_mut().seek(pos)
+    }
+}
+
+/// The simulated PX4 and the real link, joined by two UDP sockets on 127.0.0.1.
+struct MavLoop {
+    link: Link,
+    codec: Codec,
+    companion: Udp,
+    ap: SimAutopilot,
+    ap_sock: UdpSocket,
+    loss: f64,
+    rng: Rng,
+    dropped: u64,
+    buf: Vec<u8>,
+}
+
+const RECV_TIMEOUT: Duration = Duration::from_secs(2);
+
+impl MavLoop {
+    fn new(loss: f64, rng: Rng) -> Result<Self, SimError> {
+        let ap_sock = UdpSocket::bind("127.0.0.1:0").map_err(io_err("bind autopilot socket"))?;
+        let ap_addr = ap_sock.local_addr().map_err(io_err("autopilot address"))?;
+        let companion = Udp::out(ap_addr).map_err(io_err("open companion socket"))?;
+        let comp_addr = companion
+            .local_addr()
+            .map_err(io_err("companion address"))?;
+        ap_sock
+            .connect(comp_addr)
+            .map_err(io_err("connect autopilot socket"))?;
+        ap_sock
+            .set_read_timeout(Some(RECV_TIMEOUT))
+            .map_err(io_err("socket timeout"))?;
+        let cfg = LinkConfig {
+            arm: true,
+            ..LinkConfig::default()
+        };
+        let link = Link::new(cfg).map_err(|e| SimError::Config(format!("link: {e}")))?;
+        Ok(Self {
+            codec: Codec::new(cfg.system_id, cfg.component_id, cfg.signing),
+            link,
+            companion,
+            ap: SimAutopilot::new(SimConfig::default()),
+            ap_sock,
+            loss,
+            rng,
+            dropped: 0,
+            buf: vec![0u8; 4096],
+        })
+    }
+
+    /// One exchange at link time `t`: autopilot → companion, then companion → autopilot.
+    fn tick(&mut self, t: u64) -> Result<Vec<LinkEvent>, SimError> {
+        let mut sent = 0;
+        for d in self.ap.poll(t) {
+            if self.rng.chance(self.loss) {
+                self.dropped += 1;
+                continue;
+            }
+            self.ap_sock.send(&d).map_err(io_err("autopilot send"))?;
+            sent += 1;
+        }
+        for _ in 0..sent {
+            let n = self
+                .companion
+                .recv(&mut self.buf, RECV_TIMEOUT)
+                .map_err(io_err("companion receive"))?;
+            if n == 0 {
+                return Err(SimError::Link(format!(
+                    "a datagram from the autopilot did not arrive at t = {t} us"
+                )));
+            }
+            let mut frames = Vec::new();
+            self.codec.decode(&self.buf[..n], |f| frames.push(f));
+            for f in frames {
+                // Frames the link does not use are counted in its own stats.
+                let _ = self.link.handle_frame(t, &f);
+            }
+        }
+        let poll = self.link.poll(t);
+        let mut sent = 0;
+        for m in &poll.messages {
+            let frame = self.codec.encode(t, m);
+            if self.rng.chance(self.loss) {
+                self.dropped += 1;
+                continue;
+            }
+            self.companion
+                .send(frame.as_bytes())
+                .map_err(io_err("companion send"))?;
+            sent += 1;
+        }
+        for _ in 0..sent {
+            let n = self
+                .ap_sock
+                .recv(&mut self.buf)
+                .map_err(io_err("autopilot receive"))?;
+            self.ap.handle_bytes(t, &self.buf[..n]);
+        }
+        Ok(poll.events.into_iter().collect())
+    }
+}
+
+/// The truth at one tick, kept for rendering and scoring.
+#[derive(Debug, Clone, Copy)]
+struct Tick {
+    robot: V2,
+    yaw: f64,
+    odom: V2,
+    odom_yaw: f64,
+}
+
+/// The sensor head's placement, from the pipeline's own rig (so the simulator and the
+/// fusion node agree on it).
+#[derive(Debug, Clone, Copy)]
+struct Head {
+    lidar_xy: V2,
+    lidar_z: f64,
+    lidar_yaw: f64,
+    cam_xy: V2,
+    cam_z: f64,
+    cam_yaw: f64,
+}
+
+impl Head {
+    fn from_rig(r: &SensorRig) -> Self {
+        let l = r.lidar.translation;
+        let c = r.camera.translation;
+        let lidar_yaw = f64::from(r.lidar.yaw);
+        Self {
+            lidar_xy: V2::new(f64::from(l.x), f64::from(l.y)),
+            lidar_z: f64::from(l.z),
+            lidar_yaw,
+            cam_xy: V2::new(f64::from(c.x), f64::from(c.y)).rotate(lidar_yaw),
+            cam_z: f64::from(l.z + c.z),
+            cam_yaw: lidar_yaw + f64::from(r.camera.yaw),
+        }
+    }
+    fn lidar(&self, p: V2, yaw: f64) -> SensorPose {
+        SensorPose {
+            origin: p + self.lidar_xy.rotate(yaw),
+            z: self.lidar_z,
+            yaw: yaw + self.lidar_yaw,
+        }
+    }
+    fn camera(&self, p: V2, yaw: f64) -> SensorPose {
+        SensorPose {
+            origin: p + (self.lidar_xy + self.cam_xy).rotate(yaw),
+            z: self.cam_z,
+            yaw: yaw + self.cam_yaw,
+        }
+    }
+}
+
+#[derive(Debug)]
+enum Msg {
+    Cloud(Vec<u8>),
+    Events(Vec<u8>),
+    Odom(Vec<u8>),
+}
+
+impl Msg {
+    fn order(&self) -> u8 {
+        match self {
+            Msg::Odom(_) => 0,
+            Msg::Events(_) => 1,
+            Msg::Cloud(_) => 2,
+        }
+    }
+}
+
+/// Time spent per stage, accumulated.
+#[derive(Default)]
+struct Stages(BTreeMap<&'static str, Duration>);
+
+impl Stages {
+    fn time<T>(&mut self, stage: &'static str, f: impl FnOnce() -> T) -> T {
+        let t0 = Instant::now();
+        let r = f();
+        *self.0.entry(stage).or_default() += t0.elapsed();
+        r
+    }
+}
+
+const TICK_US: u64 = 10_000;
+
+fn active(faults: &[Fault], t: f64, pick: impl Fn(&Fault) -> Option<(f64, f64)>) -> bool {
+    faults.iter().filter_map(pick).any(|(a, b)| t >= a && t < b)
+}
+
+/// Runs one scenario to the end.
+pub fn run(scn: &Scenario, opts: &SimOptions) -> Result<RunOutcome, SimError> {
+    let wall0 = Instant::now();
+    let mut stages = Stages::default();
+    let root = Rng::new(opts.seed);
+    let mine = scn.mine();
+    let vest = Vest::default();
+    let route = &scn.route;
+    let lidar = scn.lidar;
+    let period_us = lidar.period_us();
+    let scan_hz = lidar.rate_hz;
+    let rig = default_rig();
+    let head = Head::from_rig(&rig);
+    let k = &rig.intrinsics;
+    let cam = CameraConfig {
+        width: k.width,
+        height: k.height,
+        fx: f64::from(k.fx),
+        fy: f64::from(k.fy),
+        cx: f64::from(k.cx),
+        cy: f64::from(k.cy),
+        ..CameraConfig::default()
+    };
+    let geometry = Geometry::new(cam.width, cam.height);
+    let fusion = FusionParams {
+        scan_period_us: period_us,
+        align_tolerance_us: period_us,
+        lidar_silence_us: 3 * period_us,
+        ..FusionParams::default()
+    };
+    let standoff = f64::from(fusion.reference.standoff);
+    let nmpc = NmpcParams::default();
+    let reverse_speed = f64::from(-nmpc.v_min).max(0.0);
+    let events = Evt3Source::new(detector_config(geometry, scan_hz)).map_err(SimError::Config)?;
+    let controller =
+        NmpcController::new(nmpc).map_err(|e| SimError::Config(format!("NMPC: {e}")))?;
+    let mut node = FusionNode::new(fusion.clone(), events, controller)
+        .map_err(|e| SimError::Config(e.to_string()))?;
+
+    // The vehicle starts behind the person, facing along the route.
+    let p0 = route.state_at(0.0);
+    let dir0 = (route.points[1] - route.points[0]).unit();
+    let start = p0.position - dir0 * 2.5;
+    let yaw0 = dir0.angle();
+    let vparams = VehicleParams {
+        accel_max: f64::from(nmpc.dv_max / nmpc.dt).max(0.5),
+        alpha_max: f64::from(nmpc.domega_max / nmpc.dt).max(0.5),
+        ..VehicleParams::default()
+    };
+    let mut vehicle = Vehicle::new(start, yaw0, vparams);
+    let mut odom = Odometry::new(start, yaw0, root.fork(1));
+    let loss = scn
+        .faults
+        .iter()
+        .find_map(|f| match f {
+            Fault::PacketLoss(x) => Some(*x),
+            _ => None,
+        })
+        .unwrap_or(0.0);
+    let mut mav = MavLoop::new(loss, root.fork(2))?;
+    let mut lidar_rng = root.fork(3);
+    let mut cam_rng = root.fork(4);
+    let hot = cam.hot_pixel_sites(&mut root.fork(5));
+    let second = scn.faults.iter().find_map(|f| match f {
+        Fault::SecondLidar(hz) => Some(*hz),
+        _ => None,
+    });
+    let second_phase = root.fork(6).below(100_000);
+
+    let memory = SharedCursor::default();
+    let mut writer: Option<McapLogWriter<Box<dyn WriteSeek>>> = match &opts.log {
+        LogTarget::None => None,
+        LogTarget::File(p) => {
+            if let Some(dir) = p.parent() {
+                std::fs::create_dir_all(dir).map_err(io_err("create output folder"))?;
+            }
+            let f = std::fs::File::create(p).map_err(io_err("create the MCAP log"))?;
+            let w: Box<dyn WriteSeek> = Box::new(io::BufWriter::new(f));
+            Some(McapLogWriter::new(w, "ros2")?)
+        }
+        LogTarget::Memory => {
+            let w: Box<dyn WriteSeek> = Box::new(memory.clone());
+            Some(McapLogWriter::new(w, "ros2")?)
+        }
+    };
+
+    let duration_us = (scn.duration_s() * 1e6).round() as u64;
+    let n_ticks = duration_us.div_ceil(TICK_US);
+    let mut ticks: Vec<Tick> = Vec::with_capacity(n_ticks as usize + 1);
+    let mut truth: Vec<TruthSample> = Vec::with_capacity(n_ticks as usize + 1);
+    let mut scored: Vec<CycleSample> = Vec::new();
+    let mut outbox: Vec<(u64, Msg)> = Vec::new();
+    let mut encoder = Encoder::new();
+    let mut seq = 0u64;
+    let mut last_fix: Option<(u64, Pose2)> = None;
+    let mut cycles: Vec<CycleOutput> = Vec::new();
+    let mut offboard_ticks = 0u64;
+    let mut min_wall = f64::INFINITY;
+    let mut link_log: Vec<(f64, String)> = Vec::new();
+    let mut jumped = vec![false; scn.faults.len()];
+    let packet_us = if period_us.is_multiple_of(4_000) {
+        4_000
+    } else {
+        5_000
+    };
+    let mut events_buf: Vec<CamEvent> = Vec::new();
+
+    let push_tick = |ticks: &mut Vec<Tick>,
+                     truth: &mut Vec<TruthSample>,
+                     t_us: u64,
+                     v: &Vehicle,
+                     o: &Odometry| {
+        let t = t_us as f64 * 1e-6;
+        let p = route.state_at(t);
+        ticks.push(Tick {
+            robot: v.position,
+            yaw: v.yaw,
+            odom: o.position,
+            odom_yaw: o.yaw,
+        });
+        truth.push(TruthSample {
+            t,
+            robot: v.position,
+            robot_yaw: v.yaw,
+            person: p.position,
+            person_vel: p.velocity,
+            robot_v: v.v,
+            section: mine.section_at(p.position),
+        });
+    };
+    push_tick(&mut ticks, &mut truth, 0, &vehicle, &odom);
+
+    for tick in 0..n_ticks {
+        let t_us = tick * TICK_US;
+        let t = t_us as f64 * 1e-6;
+        // Faults on the autopilot and odometry.
+        let silent = active(&scn.faults, t, |f| match f {
+            Fault::LinkLoss(a, b) => Some((*a, *b)),
+            _ => None,
+        });
+        mav.ap.set_silent(silent);
+        for (i, f) in scn.faults.iter().enumerate() {
+            if let Fault::OdometryJump(at, by, dyaw) = f
+                && !jumped[i]
+                && t >= *at
+            {
+                odom.jump(*by, *dyaw);
+                jumped[i] = true;
+            }
+        }
+        // 1. MAVLink.
+        mav.ap.set_pose(Pose2::new(
+            odom.position.x as f32,
+            odom.position.y as f32,
+            odom.yaw as f32,
+        ));
+        let link_events = stages.time("mavlink", || mav.tick(t_us))?;
+        for e in link_events {
+            match e {
+                LinkEvent::Connected { .. } if mav.link.state() == LinkState::Connected => {
+                    let _ = mav.link.start_streaming(t_us);
+                    let _ = mav.link.request_offboard();
+                }
+                LinkEvent::CommandRefused { .. }
+                | LinkEvent::CommandTimedOut { .. }
+                | LinkEvent::OffboardNotConfirmed
+                | LinkEvent::OffboardLeft { .. } => {
+                    let _ = mav.link.request_offboard();
+                }
+                _ => {}
+            }
+            link_log.push((t, format!("{e:?}")));
+        }
+        // Retry an entry that was refused while the stream was too young.
+        if mav.link.state() == LinkState::Streaming && !mav.link.entry_in_progress() {
+            let _ = mav.link.request_offboard();
+        }
+        if let Some(fix) = mav.link.pose()
+            && last_fix.is_none_or(|(at, _)| fix.at_us > at)
+        {
+            let (v, w) = match last_fix {
+                Some((at, prev)) if fix.at_us > at => {
+                    let dt = (fix.at_us - at) as f64 * 1e-6;
+                    let dx = f64::from(fix.pose.x - prev.x);
+                    let dy = f64::from(fix.pose.y - prev.y);
+                    let fwd =
+                        dx * f64::from(fix.pose.yaw).cos() + dy * f64::from(fix.pose.yaw).sin();
+                    (fwd / dt, wrap(f64::from(fix.pose.yaw - prev.yaw)) / dt)
+                }
+                _ => (0.0, 0.0),
+            };
+            let msg = OdomMsg::planar(
+                Header::new(fix.at_us * 1000, "odom"),
+                "base_link",
+                RosPose::planar(
+                    f64::from(fix.pose.x),
+                    f64::from(fix.pose.y),
+                    f64::from(fix.pose.yaw),
+                ),
+                v,
+                w,
+            );
+            outbox.push((fix.at_us * 1000, Msg::Odom(msg.encode())));
+            last_fix = Some((fix.at_us, fix.pose));
+        }
+        // 2. The vehicle.
+        let cmd = mav.ap.commanded_velocity();
+        if cmd.is_some() {
+            offboard_ticks += 1;
+        }
+        let c = cmd.unwrap_or_default();
+        stages.time("vehicle", || {
+            let dt = TICK_US as f64 * 1e-6;
+            vehicle.step(f64::from(c.v), f64::from(c.omega), dt);
+            odom.step(vehicle.v, vehicle.omega, dt);
+        });
+        min_wall = min_wall.min(mine.wall_clearance(vehicle.position));
+        let t_next = t_us + TICK_US;
+        push_tick(&mut ticks, &mut truth, t_next, &vehicle, &odom);
+
+        // 3. Sensors at the end of each revolution.
+        if !t_next.is_multiple_of(period_us) {
+            continue;
+        }
+        let t0 = t_next - period_us;
+        let pose_at = |tu: f64| -> (V2, f64) {
+            let idx = tu / TICK_US as f64;
+            let i = (idx.floor() as usize).min(ticks.len() - 1);
+            let j = (i + 1).min(ticks.len() - 1);
+            let f = idx - i as f64;
+            let (a, b) = (&ticks[i], &ticks[j]);
+            (
+                a.robot + (b.robot - a.robot) * f,
+                a.yaw + wrap(b.yaw - a.yaw) * f,
+            )
+        };
+        let other_at = |tu: f64| -> Option<OtherRobot> {
+            second?;
+            let lag = 2.5e6;
+            let (p, yaw) = pose_at((tu - lag).max(0.0));
+            Some(OtherRobot {
+                position: p - V2::from_angle(yaw) * if tu < lag { 2.5 - tu * 1e-6 } else { 0.0 }
+                    + V2::from_angle(yaw).perp() * 0.6,
+                radius: 0.35,
+                height: 0.7,
+            })
+        };
+        let actors_at = |tu: f64| Actors {
+            person: route.state_at(tu * 1e-6),
+            other: other_at(tu),
+        };
+        let lidar_down = active(&scn.faults, t0 as f64 * 1e-6, |f| match f {
+            Fault::LidarDropout(a, b) => Some((*a, *b)),
+            _ => None,
+        });
+        if !lidar_down {
+            let scan = stages.time("render lidar", || {
+                render_scan(
+                    &lidar,
+                    &mine,
+                    &vest,
+                    t0,
+                    &|f| {
+                        let (p, y) = pose_at(t0 as f64 + f * period_us as f64);
+                        head.lidar(p, y)
+                    },
+                    &|f| actors_at(t0 as f64 + f * period_us as f64),
+                    &mut lidar_rng,
+                )
+            });
+            let cdr = stages.time("encode", || {
+                let data = scan.to_bytes();
+                PointCloud2 {
+                    header: Header::new(t0 * 1000, "os_sensor"),
+                    height: u32::from(scan.channels),
+                    width: u32::from(scan.columns),
+                    fields: ouster_fields(),
+                    is_bigendian: false,
+                    point_step: OUSTER_POINT_STEP,
+                    row_step: OUSTER_POINT_STEP * u32::from(scan.columns),
+                    data: data.into(),
+                    is_dense: false,
+                }
+                .encode()
+            });
+            outbox.push((t_next * 1000, Msg::Cloud(cdr)));
+        }
+        // The camera over the same revolution.
+        let mid = t0 as f64 + period_us as f64 / 2.0;
+        let (p_start, y_start) = pose_at(t0 as f64);
+        let (p_end, y_end) = pose_at(t_next as f64);
+        let (p_mid, y_mid) = pose_at(mid);
+        let actors = actors_at(mid);
+        let person: PersonState = actors.person;
+        let glare_fault = active(&scn.faults, mid * 1e-6, |f| match f {
+            Fault::Glare(a, b) => Some((*a, *b)),
+            _ => None,
+        });
+        let glare = if person.looking_back {
+            Some(person.heading)
+        } else if glare_fault {
+            Some((head.camera(p_mid, y_mid).origin - person.position).angle())
+        } else {
+            None
+        };
+        let mut sources = vec![LightSource {
+            pose: head.lidar(p_mid, y_mid),
+            lidar,
+            phase_us: 0,
+            own: true,
+        }];
+        if let (Some(hz), Some(o)) = (second, actors.other) {
+            let (_, oy) = pose_at((mid - 2.5e6).max(0.0));
+            let mut l2 = lidar;
+            l2.rate_hz = hz;
+            l2.azimuth_window_deg = None;
+            sources.push(LightSource {
+                pose: SensorPose {
+                    origin: o.position,
+                    z: o.height + 0.1,
+                    yaw: oy,
+                },
+                lidar: l2,
+                phase_us: second_phase,
+                own: false,
+            });
+        }
+        let frame = Frame {
+            mine: &mine,
+            vest: &vest,
+            actors,
+            cam_start: head.camera(p_start, y_start),
+            cam_end: head.camera(p_end, y_end),
+            sources: &sources,
+            glare,
+        };
+        events_buf.clear();
+        stages.time("render camera", || {
+            render_window(
+                &cam,
+                &frame,
+                t0,
+                t_next,
+                &hot,
+                &mut cam_rng,
+                &mut events_buf,
+            )
+        });
+        let camera_down = active(&scn.faults, mid * 1e-6, |f| match f {
+            Fault::CameraDropout(a, b) => Some((*a, *b)),
+            _ => None,
+        });
+        if !camera_down {
+            stages.time("encode", || -> Result<(), SimError> {
+                let mut i = 0;
+                let mut p0 = t0;
+                while p0 < t_next {
+                    let p1 = p0 + packet_us;
+                    let mut words = Vec::new();
+                    while i < events_buf.len() && events_buf[i].t_us < p1 {
+                        let e = events_buf[i];
+                        encoder
+                            .push(
+                                subtrack_perception::events::Event {
+                                    t: e.t_us,
+                                    x: e.x,
+                                    y: e.y,
+                                    p: u8::from(e.on),
+                                },
+                                &mut words,
+                            )
+                            .map_err(|e| SimError::Pipeline(format!("EVT3 encoder: {e}")))?;
+                        i += 1;
+                    }
+                    encoder.flush(&mut words);
+                    let pkt = EventPacket {
+                        header: Header::new(p0 * 1000, "camera"),
+                        height: u32::from(cam.height),
+                        width: u32::from(cam.width),
+                        seq,
+                        time_base: 0,
+                        encoding: "evt3".into(),
+                        is_bigendian: false,
+                        events: words.into(),
+                    };
+                    seq += 1;
+                    outbox.push((p1 * 1000, Msg::Events(pkt.encode())));
+                    p0 = p1;
+                }
+                Ok(())
+            })?;
+        }
+        // Feed the node and the log in log-time order.
+        outbox.sort_by_key(|(t, m)| (*t, m.order()));
+        cycles.clear();
+        for (log_ns, msg) in outbox.drain(..) {
+            let t_msg = log_ns / 1000;
+            if let Some(w) = writer.as_mut() {
+                stages.time("log", || -> Result<(), WriteError> {
+                    match &msg {
+                        Msg::Cloud(b) => {
+                            w.write_cdr(TOPIC_POINTS, schemas::POINT_CLOUD2, log_ns, b)
+                        }
+                        Msg::Events(b) => {
+                            w.write_cdr(TOPIC_EVENTS, schemas::EVENT_PACKET, log_ns, b)
+                        }
+                        Msg::Odom(b) => w.write_cdr(TOPIC_ODOM, schemas::ODOMETRY, log_ns, b),
+                    }
+                })?;
+            }
+            stages.time("pipeline", || -> Result<(), SimError> {
+                let bad = |e: &dyn std::fmt::Display| SimError::Pipeline(e.to_string());
+                match &msg {
+                    Msg::Cloud(b) => {
+                        let c = PointCloud2::decode(b).map_err(|e| bad(&e))?;
+                        let stamp = c.header.stamp.as_micros();
+                        node.push(Input::Cloud(stamp, &c), &mut cycles)
+                            .map_err(|e| bad(&e))?;
+                    }
+                    Msg::Events(b) => {
+                        let p = EventPacket::decode(b).map_err(|e| bad(&e))?;
+                        node.push(Input::Events(t_msg, &p), &mut cycles)
+                            .map_err(|e| bad(&e))?;
+                    }
+                    Msg::Odom(b) => {
+                        let o = OdomMsg::decode(b).map_err(|e| bad(&e))?;
+                        let pose = Pose2::new(
+                            o.pose.position[0] as f32,
+                            o.pose.position[1] as f32,
+                            o.pose.yaw() as f32,
+                        );
+                        node.push(Input::Pose(o.header.stamp.as_micros(), pose), &mut cycles)
+                            .map_err(|e| bad(&e))?;
+                    }
+                }
+                Ok(())
+            })?;
+        }
+        // Score the cycles, log them and send the newest command.
+        for c in &cycles {
+            let s = score(c, &ticks, route, &mine, &vest, &cam, &head);
+            if let Some(w) = writer.as_mut() {
+                let msg = serde_json::json!({
+                    "t_us": c.t_us,
+                    "case": format!("{:?}", c.reference.case),
+                    "target": c.target.as_ref().map(|t| [t.world.x, t.world.y, t.world.z]),
+                    "fused": c.target.as_ref().is_some_and(|t| t.fused),
+                    "v": c.control.command.v,
+                    "omega": c.control.command.omega,
+                    "status": c.control.status,
+                });
+                stages.time("log", || {
+                    w.write_json(
+                        TOPIC_CYCLE,
+                        "subtrack.SimCycle",
+                        CYCLE_SCHEMA,
+                        t_next * 1000,
+                        &msg,
+                    )
+                })?;
+            }
+            scored.push(s);
+        }
+        if let Some(c) = cycles.last() {
+            let cmd = c.control.command;
+            mav.link.set_velocity(
+                VelocityCommand {
+                    v: cmd.v,
+                    omega: cmd.omega,
+                },
+                c.t_us,
+            );
+        }
+        if let Some(w) = writer.as_mut() {
+            let (bc, bz) = vest.band_centroid(&person);
+            let msg = serde_json::json!({
+                "t_us": t_next,
+                "robot": [vehicle.position.x, vehicle.position.y, vehicle.yaw],
+                "person": [person.position.x, person.position.y, person.heading],
+                "bands_centroid": [bc.x, bc.y, bz],
+            });
+            stages.time("log", || {
+                w.write_json(
+                    TOPIC_TRUTH,
+                    "subtrack.SimTruth",
+                    TRUTH_SCHEMA,
+                    t_next * 1000,
+                    &msg,
+                )
+            })?;
+        }
+    }
+    let log = match writer {
+        Some(w) => {
+            let mut inner = stages.time("log", || w.finish())?;
+            inner.flush().map_err(io_err("write the MCAP log"))?;
+            drop(inner);
+            match &opts.log {
+                LogTarget::Memory => Some(memory.0.borrow().get_ref().clone()),
+                _ => None,
+            }
+        }
+        None => None,
+    };
+
+    let mp = MetricParams {
+        standoff,
+        reverse_speed,
+        warmup_s: route.lead_in_s + 5.0,
+    };
+    let mut m = metrics::compute(&scn.name, opts.seed, &truth, &scored, &mp);
+    m.mavlink_dropped = mav.dropped;
+    m.offboard_s = offboard_ticks as f64 * TICK_US as f64 * 1e-6;
+    m.min_wall_clearance_m = min_wall;
+    let wall = wall0.elapsed().as_secs_f64();
+    let timing = Timing {
+        stages_s: stages
+            .0
+            .iter()
+            .map(|(k, v)| (k.to_string(), v.as_secs_f64()))
+            .collect(),
+        wall_s: wall,
+        real_time_factor: if wall > 0.0 { m.sim_s / wall } else { 0.0 },
+    };
+    let checks = checks(scn, &m, &truth, offboard_at_end(&mav));
+    let markers = scn
+        .faults
+        .iter()
+        .filter_map(|f| {
+            f.window().map(|(a, b)| Marker {
+                from_s: a,
+                to_s: b,
+                label: f.label(),
+            })
+        })
+        .collect();
+    Ok(RunOutcome {
+        metrics: m,
+        timing,
+        checks,
+        truth,
+        cycles: scored,
+        markers,
+        log,
+    })
+}
+
+fn offboard_at_end(mav: &MavLoop) -> bool {
+    mav.link.state() == LinkState::Offboard
+}
+
+const CYCLE_SCHEMA: &str = r#"{"type":"object","properties":{"t_us":{"type":"integer"},"case":{"type":"string"},"target":{"type":["array","null"],"items":{"type":"number"}},"fused":{"type":"boolean"},"v":{"type":"number"},"omega":{"type":"number"},"status":{"type":"string"}}}"#;
+const TRUTH_SCHEMA: &str = r#"{"type":"object","properties":{"t_us":{"type":"integer"},"robot":{"type":"array","items":{"type":"number"}},"person":{"type":"array","items":{"type":"number"}},"bands_centroid":{"type":"array","items":{"type":"number"}}}}"#;
+
+/// Scores one fusion cycle against the truth at its time.
+fn score(
+    c: &CycleOutput,
+    ticks: &[Tick],
+    route: &crate::person::Route,
+    mine: &Mine,
+    vest: &Vest,
+    cam: &CameraConfig,
+    head: &Head,
+) -> CycleSample {
+    let t = c.t_us as f64 * 1e-6;
+    let i = ((c.t_us / TICK_US) as usize).min(ticks.len().saturating_sub(1));
+    let tk = ticks.get(i).copied().unwrap_or(Tick {
+        robot: V2::default(),
+        yaw: 0.0,
+        odom: V2::default(),
+        odom_yaw: 0.0,
+    });
+    let p = route.state_at(t);
+    let (truth, _) = vest.band_centroid(&p);
+    let camp = head.camera(tk.robot, tk.yaw);
+    let rel = (truth - camp.origin).rotate(-camp.yaw);
+    let half_fov = (cam.cx / cam.fx).atan() - 0.05;
+    let dist = rel.norm();
+    let los = mine
+        .cast(camp.origin, (truth - camp.origin).unit(), dist + 1.0)
+        .wall
+        .is_none_or(|w| w > dist);
+    let visible = rel.x > 0.5 && rel.y.atan2(rel.x).abs() < half_fov && dist < 15.0 && los;
+    // Map the odometry-frame estimate to the world with the true pose.
+    let estimate = c.target.as_ref().map(|tg| {
+        let e = V2::new(f64::from(tg.world.x), f64::from(tg.world.y));
+        let local = (e - tk.odom).rotate(-tk.odom_yaw);
+        tk.robot + local.rotate(tk.yaw)
+    });
+    let cmd = c.control.command;
+    CycleSample {
+        t,
+        have_scan: c.have_scan,
+        visible,
+        section: mine.section_at(p.position),
+        truth,
+        estimate,
+        fused: c.target.as_ref().is_some_and(|t| t.fused),
+        command_finite: cmd.v.is_finite() && cmd.omega.is_finite(),
+    }
+}
+
+fn check(name: &str, ok: bool, detail: String) -> Check {
+    Check {
+        name: name.to_string(),
+        ok,
+        detail,
+    }
+}
+
+/// The scenario's threshold checks, and the fault-specific ones.
+fn checks(scn: &Scenario, m: &Metrics, truth: &[TruthSample], offboard_end: bool) -> Vec<Check> {
+    let th = &scn.thresholds;
+    let mut v = vec![
+        check(
+            "standoff kept",
+            m.standoff_violation_s <= th.max_violation_s,
+            format!(
+                "{:.2} s below {:.1} m while admissible (max {:.2} s); min distance {:.2} m",
+                m.standoff_violation_s, th.min_distance_m, th.max_violation_s, m.min_distance_m
+            ),
+        ),
+        check(
+            "min distance",
+            m.min_distance_m >= th.min_distance_m || m.outrun_s > 0.0,
+            format!("{:.2} m (min {:.2} m)", m.min_distance_m, th.min_distance_m),
+        ),
+        check(
+            "no NaN commands",
+            m.nan_commands == 0,
+            format!("{}", m.nan_commands),
+        ),
+        check(
+            "recall",
+            m.recall_all.recall >= th.min_recall,
+            format!("{:.3} (min {:.2})", m.recall_all.recall, th.min_recall),
+        ),
+        check(
+            "target RMSE",
+            m.target_rmse_m <= th.max_rmse_m,
+            format!("{:.3} m (max {:.2} m)", m.target_rmse_m, th.max_rmse_m),
+        ),
+        check(
+            "false targets",
+            m.false_targets <= th.max_false_targets,
+            format!("{} (max {})", m.false_targets, th.max_false_targets),
+        ),
+        check(
+            "following distance",
+            m.following_mean_m <= th.max_following_mean_m,
+            format!(
+                "mean {:.2} m (max {:.2} m)",
+                m.following_mean_m, th.max_following_mean_m
+            ),
+        ),
+        check(
+            "robot kept up",
+            m.robot_distance_m >= th.min_progress * (m.person_distance_m - 2.0).max(0.0),
+            format!(
+                "drove {:.1} m for the person's {:.1} m (min {:.0} %)",
+                m.robot_distance_m,
+                m.person_distance_m,
+                th.min_progress * 100.0
+            ),
+        ),
+    ];
+    for f in &scn.faults {
+        if let Fault::LinkLoss(a, b) = f {
+            // Heartbeat timeout (1.5 s) + PX4's offboard loss (1 s): stopped before the
+            // link comes back.
+            let at = truth.iter().find(|s| s.t >= *b - 0.05);
+            let speed = at.map_or(f64::INFINITY, |s| s.robot_v.abs());
+            v.push(check(
+                "stopped while the autopilot was silent",
+                speed < 0.05,
+                format!("speed {speed:.3} m/s at {b:.1} s (silent from {a:.1} s)"),
+            ));
+            v.push(check(
+                "offboard re-entered",
+                offboard_end,
+                format!("link in offboard at the end: {offboard_end}"),
+            ));
+        }
+    }
+    v
+}
+
+/// Runs a scenario and writes `run.mcap`, `report.svg` and `metrics.json` into `dir`.
+pub fn run_to_dir(scn: &Scenario, seed: u64, dir: &Path) -> Result<RunOutcome, SimError> {
+    std::fs::create_dir_all(dir).map_err(io_err("create output folder"))?;
+    let out = run(
+        scn,
+        &SimOptions {
+            seed,
+            log: LogTarget::File(dir.join("run.mcap")),
+        },
+    )?;
+    let svg = report::svg(
+        &scn.mine(),
+        &out.truth,
+        &out.cycles,
+        &out.metrics,
+        &out.markers,
+        scn.full_map,
+    );
+    std::fs::write(dir.join("report.svg"), svg).map_err(io_err("write report.svg"))?;
+    std::fs::write(dir.join("metrics.json"), out.to_json())
+        .map_err(io_err("write metrics.json"))?;
+    Ok(out)
+}
