@@ -4,6 +4,7 @@
 #![warn(missing_docs)]
 
 pub mod error;
+pub mod follow;
 pub mod frames;
 pub mod nmpc;
 pub mod pairing;

@@ -1,0 +1,200 @@
+//! subtrack on a bare Cortex-M7: replays the recorded fixture through the real core
+//! (pairing, track, reference, NMPC) and the no_std bridge (signed MAVLink 2 frames),
+//! prints the same comparison lines as the host's `fixture-tool replay`, and checks the
+//! instruction and memory budgets. Runs under `qemu-system-arm -machine mps2-an500`.
+
+#![no_std]
+#![no_main]
+
+mod budget;
+
+use core::fmt::Write as _;
+use cortex_m::peripheral::syst::SystClkSource;
+use cortex_m_rt::entry;
+use cortex_m_semihosting::{debug, hio};
+use subtrack_core::pairing::Pairer;
+use subtrack_fixture::{Runner, follow_params, steps, write_line};
+
+static FIXTURE: &[u8] = include_bytes!("../../fixture/data/follow.fixture");
+
+/// Instructions per SysTick count: with `-icount shift=0` each instruction takes 1 ns of
+/// virtual time and SysTick runs from the 25 MHz reference clock (40 ns a tick).
+const INSTRUCTIONS_PER_TICK: u32 = 40;
+const PAINT: u32 = 0x5A5A_A5A5;
+const MAX_STEPS: usize = 512;
+
+unsafe extern "C" {
+    static mut __sheap: u32;
+    static _stack_start: u32;
+}
+
+/// A line buffer: formatting never allocates.
+struct Line(heapless::String<1024>);
+
+impl core::fmt::Write for Line {
+    fn write_str(&mut self, s: &str) -> core::fmt::Result {
+        self.0.push_str(s).map_err(|_| core::fmt::Error)
+    }
+}
+
+fn fail(out: &mut hio::HostStream, why: &str) -> ! {
+    let _ = writeln!(out, "FAIL {why}");
+    debug::exit(debug::EXIT_FAILURE);
+    loop {
+        cortex_m::asm::bkpt();
+    }
+}
+
+/// Fills the unused stack below the current stack pointer with a pattern, so the high
+/// water mark can be read back at the end.
+#[inline(never)]
+fn paint_stack() {
+    let sp = cortex_m::register::msp::read() as usize;
+    let bottom = (&raw mut __sheap) as usize;
+    let mut p = bottom;
+    // Leave 64 bytes below the current frame untouched.
+    while p + 64 < sp {
+        // SAFETY: [__sheap, sp - 64) is RAM no one uses yet (no heap; the stack grows
+        // down towards it and has not reached it), word-aligned by the linker script.
+        unsafe { core::ptr::write_volatile(p as *mut u32, PAINT) };
+        p += 4;
+    }
+}
+
+/// Bytes of stack ever used: from the top of the stack down to the lowest word that no
+/// longer holds the paint pattern.
+fn stack_high_water() -> usize {
+    let bottom = (&raw mut __sheap) as usize;
+    let top = (&raw const _stack_start) as usize;
+    let mut p = bottom;
+    // SAFETY: reading RAM words between the end of .bss and the top of the stack.
+    while p < top && unsafe { core::ptr::read_volatile(p as *const u32) } == PAINT {
+        p += 4;
+    }
+    top - p
+}
+
+fn median_and_worst(v: &mut [u32]) -> (u32, u32) {
+    v.sort_unstable();
+    match v {
+        [] => (0, 0),
+        _ => (v[v.len() / 2], v[v.len() - 1]),
+    }
+}
+
+#[entry]
+fn main() -> ! {
+    paint_stack();
+    let Ok(mut out) = hio::hstdout() else {
+        debug::exit(debug::EXIT_FAILURE);
+        loop {
+            cortex_m::asm::bkpt();
+        }
+    };
+    let Some(mut cp) = cortex_m::Peripherals::take() else {
+        fail(&mut out, "peripherals taken")
+    };
+    cp.SYST.set_clock_source(SystClkSource::Core);
+    cp.SYST.set_reload(0x00FF_FFFF);
+    cp.SYST.clear_current();
+    cp.SYST.enable_counter();
+    let elapsed =
+        |start: u32| start.wrapping_sub(cortex_m::peripheral::SYST::get_current()) & 0x00FF_FFFF;
+
+    // Calibration: `asm::delay(n)` runs n/2 iterations of a two-instruction loop.
+    let start = cortex_m::peripheral::SYST::get_current();
+    cortex_m::asm::delay(4_000_000);
+    let calib = elapsed(start);
+    let _ = writeln!(out, "# calibration delay(4000000) ticks {calib}");
+    let Ok(mut runner) = Runner::new() else {
+        fail(&mut out, "runner parameters rejected")
+    };
+    let Ok(iter) = steps(FIXTURE) else {
+        fail(&mut out, "fixture header")
+    };
+    let rig = follow_params().rig;
+    let mut pairer = Pairer::new();
+    let mut solve_ticks = [0u32; MAX_STEPS];
+    let mut pair_ticks = [0u32; MAX_STEPS];
+    let mut n = 0usize;
+    let mut line = Line(heapless::String::new());
+    for (k, step) in iter.enumerate() {
+        let Ok(step) = step else {
+            fail(&mut out, "fixture record")
+        };
+        if k >= MAX_STEPS {
+            fail(&mut out, "fixture longer than MAX_STEPS");
+        }
+        // The pairing alone, on this step's bearings, for its own budget.
+        let mut eb = [0f32; 16];
+        let mut lb = [0f32; 16];
+        for (i, e) in step.events.iter().enumerate() {
+            eb[i] = rig.image_bearing(e).unwrap_or(0.0);
+        }
+        for (j, l) in step.lidar.iter().enumerate() {
+            lb[j] = rig.lidar_bearing_from_camera(l).unwrap_or(0.0);
+        }
+        let start = cortex_m::peripheral::SYST::get_current();
+        let paired = pairer.pair_bearings(&eb[..step.events.len()], &lb[..step.lidar.len()], 0.1);
+        pair_ticks[k] = elapsed(start);
+        if paired.is_err() {
+            fail(&mut out, "pairing rejected a fixture step");
+        }
+        // The whole cycle: pairing, track, reference, NMPC and the MAVLink packing.
+        let start = cortex_m::peripheral::SYST::get_current();
+        let result = runner.step(&step);
+        solve_ticks[k] = elapsed(start);
+        let Ok(result) = result else {
+            fail(&mut out, "follower step failed")
+        };
+        line.0.clear();
+        if write_line(&mut line, k, &result).is_err() {
+            fail(&mut out, "line buffer too small");
+        }
+        let _ = out.write_str(&line.0);
+        n = k + 1;
+    }
+    let (solve_med, solve_worst) = median_and_worst(&mut solve_ticks[..n]);
+    let (pair_med, pair_worst) = median_and_worst(&mut pair_ticks[..n]);
+    let stack = stack_high_water();
+    let ipt = INSTRUCTIONS_PER_TICK;
+    let _ = writeln!(out, "# steps {n}");
+    let _ = writeln!(
+        out,
+        "# cycle_instructions median {} worst {}",
+        solve_med * ipt,
+        solve_worst * ipt
+    );
+    let _ = writeln!(
+        out,
+        "# pairing_instructions median {} worst {}",
+        pair_med * ipt,
+        pair_worst * ipt
+    );
+    let _ = writeln!(out, "# stack_high_water_bytes {stack}");
+    if solve_worst * ipt > budget::CYCLE_INSTRUCTIONS {
+        fail(&mut out, "a cycle exceeded budget::CYCLE_INSTRUCTIONS");
+    }
+    if pair_worst * ipt > budget::PAIRING_INSTRUCTIONS {
+        fail(&mut out, "a pairing exceeded budget::PAIRING_INSTRUCTIONS");
+    }
+    if stack > budget::STACK_BYTES {
+        fail(&mut out, "stack exceeded budget::STACK_BYTES");
+    }
+    let _ = writeln!(out, "# ok");
+    debug::exit(debug::EXIT_SUCCESS);
+    loop {
+        cortex_m::asm::bkpt();
+    }
+}
+
+#[panic_handler]
+fn panic(info: &core::panic::PanicInfo) -> ! {
+    if let Ok(mut out) = hio::hstdout() {
+        let _ = writeln!(out, "PANIC {info}");
+    }
+    debug::exit(debug::EXIT_FAILURE);
+    loop {
+        cortex_m::asm::bkpt();
+    }
+}
