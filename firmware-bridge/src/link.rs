@@ -58,7 +58,8 @@ pub struct LinkConfig {
     pub setpoint_period_us: u64,
     /// Autopilot silence after which the link reports it lost and stops commanding motion.
     pub heartbeat_timeout_us: u64,
-    /// Perception age beyond which the link sends a zero-velocity hold instead of the command.
+    /// Perception age beyond which the link sends a zero-velocity hold instead of the
+    /// command (a perception time more than this far in the future counts as stale too).
     pub perception_timeout_us: u64,
     /// How long to stream setpoints before asking for OFFBOARD; at least [`MIN_OFFBOARD_LEAD_US`].
     pub offboard_lead_us: u64,
@@ -541,6 +542,9 @@ impl Link {
                 self.streaming_since = t;
                 self.next_setpoint = t;
                 self.push_event(Event::StreamingStarted);
+                if self.state == LinkState::Offboard {
+                    self.push_event(Event::OffboardEntered);
+                }
                 Ok(())
             }
         }
@@ -829,9 +833,12 @@ impl Link {
             self.cfg.autopilot_component_id,
         );
         let ms = (t / 1000) as u32;
+        // Fresh: no older than the limit. A timestamp more than the limit in the future
+        // means the caller mixed clocks; it must not keep a command alive forever.
+        let limit = self.cfg.perception_timeout_us;
         let fresh = self
             .setpoint
-            .filter(|(_, p)| t.saturating_sub(*p) <= self.cfg.perception_timeout_us);
+            .filter(|(_, p)| t.saturating_sub(*p) <= limit && *p <= t.saturating_add(limit));
         match (fresh, self.stale) {
             (None, false) => {
                 self.stale = true;

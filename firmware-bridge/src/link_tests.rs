@@ -755,3 +755,32 @@ fn event_queue_overflow_drops_oldest_and_counts() {
     assert_eq!(p.events.len(), EVENT_QUEUE);
     assert_eq!(l.stats().events_dropped, 6);
 }
+
+#[test]
+fn a_perception_time_from_another_clock_does_not_keep_a_command_alive() {
+    let mut l = streaming(LinkConfig::default());
+    l.set_velocity(VelocityCommand { v: 1.0, omega: 0.0 }, 100 * S);
+    let p = l.poll(0);
+    assert_eq!(
+        setpoints(&p)[0].vx,
+        0.0,
+        "far-future perception time is not fresh"
+    );
+    l.set_velocity(VelocityCommand { v: 1.0, omega: 0.0 }, 100 * MS);
+    let p = l.poll(50 * MS);
+    assert_eq!(
+        setpoints(&p)[0].vx,
+        1.0,
+        "slightly ahead (another thread's clock read) is fine"
+    );
+}
+
+#[test]
+fn streaming_into_an_autopilot_already_in_offboard_is_offboard_at_once() {
+    let mut l = link(LinkConfig::default());
+    l.handle_frame(0, &ap_heartbeat(Px4Mode::OFFBOARD, true))
+        .unwrap();
+    l.start_streaming(0).unwrap();
+    assert_eq!(l.state(), LinkState::Offboard);
+    assert!(l.poll(0).events.contains(&Event::OffboardEntered));
+}

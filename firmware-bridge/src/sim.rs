@@ -380,7 +380,14 @@ mod tests {
     use crate::link::{Link, LinkConfig, LinkState};
 
     /// Runs a link against the simulator in memory for `dur` µs, 10 ms steps.
-    fn pump(link: &mut Link, lc: &mut Codec, sim: &mut SimAutopilot, from: u64, dur: u64) {
+    fn pump(
+        link: &mut Link,
+        lc: &mut Codec,
+        sim: &mut SimAutopilot,
+        from: u64,
+        dur: u64,
+        cmd: VelocityCommand,
+    ) {
         let mut t = from;
         while t < from + dur {
             for d in sim.poll(t) {
@@ -390,6 +397,7 @@ mod tests {
                     let _ = link.handle_frame(t, &f);
                 }
             }
+            link.set_velocity(cmd, t);
             for m in link.poll(t).messages {
                 sim.handle_bytes(t, lc.encode(t, &m).as_bytes());
             }
@@ -407,7 +415,14 @@ mod tests {
         let mut lc = Codec::new(1, 191, None);
         let mut sim = SimAutopilot::new(SimConfig::default());
         sim.set_pose(Pose2::new(1.0, 2.0, 0.5));
-        pump(&mut link, &mut lc, &mut sim, 0, 200_000);
+        pump(
+            &mut link,
+            &mut lc,
+            &mut sim,
+            0,
+            200_000,
+            VelocityCommand::default(),
+        );
         assert_eq!(link.state(), LinkState::Connected);
         link.start_streaming(200_000).unwrap();
         link.set_velocity(
@@ -418,7 +433,11 @@ mod tests {
             10_000_000,
         );
         link.request_offboard().unwrap();
-        pump(&mut link, &mut lc, &mut sim, 200_000, 2_500_000);
+        let cmd = VelocityCommand {
+            v: 0.8,
+            omega: -0.2,
+        };
+        pump(&mut link, &mut lc, &mut sim, 200_000, 2_500_000, cmd);
         assert!(sim.mode().is_offboard());
         assert!(sim.armed());
         assert_eq!(link.state(), LinkState::Offboard);

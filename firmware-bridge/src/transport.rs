@@ -319,6 +319,39 @@ mod tests {
     }
 
     #[test]
+    fn serial_round_trip_through_a_pseudo_terminal() {
+        use rustix::pty::{OpenptFlags, grantpt, openpt, ptsname, unlockpt};
+        let master = openpt(OpenptFlags::RDWR | OpenptFlags::NOCTTY).unwrap();
+        grantpt(&master).unwrap();
+        unlockpt(&master).unwrap();
+        let name = ptsname(&master, std::vec::Vec::new()).unwrap();
+        let path = std::path::PathBuf::from(name.to_str().unwrap());
+        let url = std::format!("serial:{}:921600", path.display());
+        let mut serial = Serial::open(&path, 921_600).unwrap();
+        let speed = rustix::termios::tcgetattr(&serial.file)
+            .unwrap()
+            .output_speed();
+        assert_eq!(speed, 921_600, "{url}");
+        let mut master = File::from(master);
+        let mut buf = [0u8; 64];
+        assert_eq!(
+            serial.recv(&mut buf, Duration::from_millis(100)).unwrap(),
+            0,
+            "VTIME timeout"
+        );
+        master.write_all(&[0xFD, 0x00, 0x0A, 0xFF]).unwrap();
+        let n = serial.recv(&mut buf, Duration::from_millis(100)).unwrap();
+        assert_eq!(
+            &buf[..n],
+            &[0xFD, 0x00, 0x0A, 0xFF],
+            "raw mode: no byte translated"
+        );
+        assert!(serial.send(&[1, 2, 0x0D, 0x0A]).unwrap());
+        let n = master.read(&mut buf).unwrap();
+        assert_eq!(&buf[..n], &[1, 2, 0x0D, 0x0A]);
+    }
+
+    #[test]
     fn serial_open_failure_names_the_device() {
         let e = open(&"serial:/dev/does-not-exist:921600".parse().unwrap())
             .err()
