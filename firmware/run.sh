@@ -15,6 +15,7 @@ if ! command -v qemu-system-arm >/dev/null; then
   (apt-get update -qq && apt-get install -y -qq qemu-system-arm) >/dev/null
 fi
 
+(cd firmware/image && cargo fmt --check && cargo clippy -q --release -- -D warnings)
 cargo run -q --release -p subtrack-fixture --bin fixture-tool -- replay firmware/fixture/data/follow.fixture > "$out/host.txt"
 (cd firmware/image && cargo build -q --release && timeout 600 cargo run -q --release) > "$out/firmware.txt"
 elf=firmware/image/target/thumbv7em-none-eabihf/release/subtrack-firmware
