@@ -3,3 +3,7 @@
 #![warn(missing_docs)]
 
 pub mod events;
+pub mod fusion;
+pub mod lidar;
+pub mod replay;
+pub mod ros;

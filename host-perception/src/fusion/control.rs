@@ -1,0 +1,118 @@
+//! The controller behind one call: the fusion node hands it the robot pose and the
+//! reference and gets back a command and the plan it intends to follow.
+
+use subtrack_core::reference::Reference;
+use subtrack_core::{CoreError, Pose2, TimeUs};
+
+/// A velocity command for the differential-drive base.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
+pub struct Command {
+    /// Linear speed, m/s (negative: reversing).
+    pub v: f32,
+    /// Angular speed, rad/s, counter-clockwise.
+    pub omega: f32,
+}
+
+/// What a controller returns for one cycle.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct ControlOutput {
+    /// The command to apply now.
+    pub command: Command,
+    /// The planned poses over the horizon (world frame), for display.
+    pub path: Vec<Pose2>,
+    /// A short status word (`converged`, `iteration_limit`, …).
+    pub status: &'static str,
+}
+
+/// Anything that turns a reference into a command: the NMPC on the robot and in
+/// replay, a simpler law in tests.
+pub trait Controller {
+    /// One control cycle at time `t_us` from the robot's pose and the reference.
+    fn control(
+        &mut self,
+        t_us: TimeUs,
+        pose: &Pose2,
+        reference: &Reference,
+    ) -> Result<ControlOutput, CoreError>;
+}
+
+impl<C: Controller + ?Sized> Controller for Box<C> {
+    fn control(
+        &mut self,
+        t_us: TimeUs,
+        pose: &Pose2,
+        reference: &Reference,
+    ) -> Result<ControlOutput, CoreError> {
+        (**self).control(t_us, pose, reference)
+    }
+}
+
+/// A pursuit law for tests and for builds without the NMPC: turn towards the goal,
+/// drive at a speed proportional to its distance, both bounded; the plan is the
+/// command rolled out over `horizon` steps of `dt`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pursuit {
+    /// Speed per metre of distance to the goal, 1/s.
+    pub k_v: f32,
+    /// Turn rate per radian of heading error, 1/s.
+    pub k_w: f32,
+    /// Largest speed, m/s.
+    pub v_max: f32,
+    /// Largest turn rate, rad/s.
+    pub w_max: f32,
+    /// Plan step, s.
+    pub dt: f32,
+    /// Plan steps.
+    pub horizon: usize,
+}
+
+impl Default for Pursuit {
+    fn default() -> Self {
+        Self {
+            k_v: 0.8,
+            k_w: 1.5,
+            v_max: 1.2,
+            w_max: 1.5,
+            dt: 0.05,
+            horizon: 40,
+        }
+    }
+}
+
+impl Controller for Pursuit {
+    fn control(
+        &mut self,
+        _t_us: TimeUs,
+        pose: &Pose2,
+        reference: &Reference,
+    ) -> Result<ControlOutput, CoreError> {
+        pose.validate()?;
+        reference.goal.validate()?;
+        let d = reference.goal.position() - pose.position();
+        let dist = d.norm();
+        let heading = if dist > 0.05 {
+            d.y.atan2(d.x)
+        } else {
+            reference.goal.yaw
+        };
+        let err = subtrack_core::wrap_angle(heading - pose.yaw);
+        let omega = (self.k_w * err).clamp(-self.w_max, self.w_max);
+        let v = (self.k_v * dist * err.cos().max(0.0)).clamp(0.0, self.v_max);
+        let mut p = *pose;
+        let mut path = Vec::with_capacity(self.horizon);
+        for _ in 0..self.horizon {
+            let (s, c) = p.yaw.sin_cos();
+            p = Pose2::new(
+                p.x + v * c * self.dt,
+                p.y + v * s * self.dt,
+                subtrack_core::wrap_angle(p.yaw + omega * self.dt),
+            );
+            path.push(p);
+        }
+        Ok(ControlOutput {
+            command: Command { v, omega },
+            path,
+            status: "pursuit",
+        })
+    }
+}

@@ -1,0 +1,664 @@
+// NOTE FROM THE LEAD (remove this comment when handled): `subtrack_core::follow::Follower`
+// (committed in c709f1c, core-nostd/src/follow.rs) now runs pairing -> world frame -> track ->
+// four-case reference -> NMPC in one call, and the Cortex-M7 firmware image runs exactly it.
+// To keep ONE code path, please make this node call `Follower::step` for the per-cycle core
+// logic (your LiDAR grouping of the two vest bands can stay a pre-step that produces the
+// LidarCentroids it is given); if Follower lacks something you need, say so in your report
+// and keep your version, but do not maintain a second copy of the selection logic silently.
+//! The fusion node: one code path for replay, simulation and the live robot.
+//!
+//! Fed timestamped messages (event packets, point clouds, odometry) in any
+//! interleaving, it matches each LiDAR scan with the event window nearest it in time
+//! (the event stream may lead or lag the scans by up to one scan), clusters the scan's
+//! bright points (K-means with `m = n + 1`, or by radius), pairs event and LiDAR
+//! clusters by bearing, groups the paired LiDAR clusters into a person, updates the
+//! track, chooses one of the four reference cases and calls the controller. Each
+//! cycle's results come out as a [`CycleOutput`], plain data the caller logs, draws
+//! or sends to the robot.
+//!
+//! A scan is processed when the event windows have run past it by the tolerance, or
+//! when a later scan shows that the events are late by more than a scan (then the scan
+//! is processed without the camera); when no scan has come for
+//! [`FusionParams::lidar_silence_us`], event windows are processed alone.
+
+pub mod align;
+pub mod control;
+pub mod events;
+
+pub use align::{EventWindow, PoseHistory, WindowQueue};
+pub use control::{Command, ControlOutput, Controller, Pursuit};
+pub use events::{EventParams, PacketDetector};
+
+use crate::lidar::{self, CloudError, Cluster, FilterStats, KeptPoint, LidarDetector, LidarParams};
+use crate::ros::{EventPacket, PointCloud2};
+use std::collections::VecDeque;
+use subtrack_core::frames::{CameraMount, Intrinsics, LidarMount, SensorRig};
+use subtrack_core::pairing::{CAPACITY, Pairer, Pairing};
+use subtrack_core::reference::{
+    Observation, PersonEstimate, Reference, ReferenceLogic, ReferenceParams,
+};
+use subtrack_core::track::{Track, TrackParams};
+use subtrack_core::{CoreError, ImageCentroid, LidarCentroid, Point3, Pose2, TimeUs};
+use thiserror::Error;
+
+/// Turns event packets into windows of image centroids (the events detector, or a
+/// stand-in in tests).
+pub trait EventSource {
+    /// Feeds one packet received at `t_us`; appends the windows it closed to `out`.
+    fn push_packet(
+        &mut self,
+        t_us: TimeUs,
+        packet: &EventPacket<'_>,
+        out: &mut Vec<EventWindow>,
+    ) -> Result<(), String>;
+    /// Ends the stream, appending the last (partial) window if any.
+    fn flush(&mut self, out: &mut Vec<EventWindow>);
+}
+
+/// An input the node could not use; the node itself stays usable.
+#[derive(Debug, Error)]
+pub enum FusionError {
+    /// A point cloud's layout is inconsistent.
+    #[error("point cloud at {t_us} us: {source}")]
+    Cloud {
+        /// Stamp of the cloud.
+        t_us: TimeUs,
+        /// What is wrong with it.
+        source: CloudError,
+    },
+    /// The event source refused a packet.
+    #[error("event packet seq {seq} at {t_us} us: {message}")]
+    Events {
+        /// Stamp of the packet.
+        t_us: TimeUs,
+        /// Its sequence number.
+        seq: u64,
+        /// Why.
+        message: String,
+    },
+    /// A core stage refused its input.
+    #[error("{stage} at {t_us} us: {source}")]
+    Core {
+        /// The stage (`pairing`, `track`, `reference`, `controller`).
+        stage: &'static str,
+        /// Cycle time.
+        t_us: TimeUs,
+        /// The rule broken.
+        source: CoreError,
+    },
+    /// A parameter of the node is out of range.
+    #[error("fusion parameter: {0}")]
+    Params(CoreError),
+}
+
+/// Parameters of the fusion node; the robot configuration maps onto this.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FusionParams {
+    /// Camera intrinsics and the camera and LiDAR mountings.
+    pub rig: SensorRig,
+    /// LiDAR filter and clustering.
+    pub lidar: LidarParams,
+    /// Largest bearing difference of an accepted event–LiDAR pair, radians.
+    pub pairing_gate: f32,
+    /// Paired LiDAR clusters closer than this to each other (horizontally, metres)
+    /// belong to one person (two vest bands, or a vest split by K-means).
+    pub person_radius: f32,
+    /// The person's track.
+    pub track: TrackParams,
+    /// The four-case reference logic.
+    pub reference: ReferenceParams,
+    /// The LiDAR's scan period, µs (100,000 at 10 Hz).
+    pub scan_period_us: TimeUs,
+    /// Largest time between a scan's middle and its event window's middle, µs
+    /// (default: one scan period, so events may lead or lag by a scan).
+    pub align_tolerance_us: TimeUs,
+    /// With no scan for this long, event windows are processed alone, µs.
+    pub lidar_silence_us: TimeUs,
+}
+
+impl Default for FusionParams {
+    fn default() -> Self {
+        Self {
+            rig: default_rig(),
+            lidar: LidarParams::default(),
+            pairing_gate: 5f32.to_radians(),
+            person_radius: 0.6,
+            track: TrackParams::default(),
+            reference: ReferenceParams::default(),
+            scan_period_us: 100_000,
+            align_tolerance_us: 100_000,
+            lidar_silence_us: 300_000,
+        }
+    }
+}
+
+/// The default sensor head: a 1280×720 event camera (IMX636) with a 90° horizontal
+/// field of view, 10 cm under an Ouster mounted 0.6 m up and 0.1 m forward, both
+/// facing forward.
+pub fn default_rig() -> SensorRig {
+    SensorRig {
+        intrinsics: Intrinsics {
+            fx: 640.0,
+            fy: 640.0,
+            cx: 640.0,
+            cy: 360.0,
+            width: 1280,
+            height: 720,
+        },
+        camera: CameraMount {
+            translation: Point3::new(0.0, 0.0, -0.1),
+            yaw: 0.0,
+        },
+        lidar: LidarMount {
+            translation: Point3::new(0.1, 0.0, 0.6),
+            yaw: 0.0,
+        },
+    }
+}
+
+/// One input message, timestamped in µs on the log's clock.
+#[derive(Debug, Clone, Copy)]
+pub enum Input<'m, 'a> {
+    /// An event packet.
+    Events(TimeUs, &'m EventPacket<'a>),
+    /// A LiDAR scan (stamped at its start).
+    Cloud(TimeUs, &'m PointCloud2<'a>),
+    /// The robot's pose in the world (odometry) frame.
+    Pose(TimeUs, Pose2),
+}
+
+/// The person as the two sensors located them this cycle.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Target {
+    /// Position in the world frame (point-weighted centroid of the person's clusters).
+    pub world: Point3,
+    /// The same in the LiDAR frame.
+    pub lidar: LidarCentroid,
+    /// Indices (into [`CycleOutput::lidar_clusters`]) of the clusters merged.
+    pub clusters: Vec<usize>,
+    /// Whether both sensors saw it (false: the LiDAR alone, accepted by the track).
+    pub fused: bool,
+}
+
+/// Everything one cycle produced.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CycleOutput {
+    /// Cycle time, µs (the scan's middle, or the window's middle without LiDAR).
+    pub t_us: TimeUs,
+    /// The robot pose used (identity when no odometry has arrived).
+    pub pose: Pose2,
+    /// Whether `pose` came from odometry.
+    pub have_pose: bool,
+    /// The event window used, if any.
+    pub window: Option<EventWindow>,
+    /// Bearings of the window's clusters, radians.
+    pub event_bearings: Vec<f32>,
+    /// Whether a LiDAR scan was part of this cycle.
+    pub have_scan: bool,
+    /// The scan's filter counts.
+    pub lidar_stats: FilterStats,
+    /// The scan's clusters (LiDAR frame, largest first, at most the pairing capacity).
+    pub lidar_clusters: Vec<Cluster>,
+    /// The same clusters in the world frame.
+    pub lidar_world: Vec<Point3>,
+    /// Bearings of the LiDAR clusters seen from the camera, radians.
+    pub lidar_bearings: Vec<f32>,
+    /// The accepted event–LiDAR pairs.
+    pub pairing: Pairing,
+    /// The person this cycle, if located.
+    pub target: Option<Target>,
+    /// What was observed (the reference case's input).
+    pub observation: Observation,
+    /// The track's estimate after the update.
+    pub track: Option<PersonEstimate>,
+    /// The reference handed to the controller.
+    pub reference: Reference,
+    /// The controller's command and plan.
+    pub control: ControlOutput,
+}
+
+struct PendingScan {
+    t_us: TimeUs,
+    stats: FilterStats,
+    kept: Vec<KeptPoint>,
+}
+
+/// Counters of what the node did, for the replay summary.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct NodeStats {
+    /// Cycles run.
+    pub cycles: u64,
+    /// Cycles with a scan and a matching event window.
+    pub cycles_both_inputs: u64,
+    /// Cycles with a scan but no event window in tolerance.
+    pub cycles_scan_only: u64,
+    /// Cycles from event windows alone (LiDAR silent).
+    pub cycles_events_only: u64,
+    /// Cycles where both sensors located the person.
+    pub fused: u64,
+    /// Event windows received.
+    pub windows: u64,
+    /// Inputs dropped because they went back in time.
+    pub out_of_order: u64,
+}
+
+/// The fusion node; `E` makes event windows, `C` is the controller.
+pub struct FusionNode<E, C> {
+    params: FusionParams,
+    events: E,
+    controller: C,
+    detector: LidarDetector,
+    pairer: Pairer,
+    track: Track,
+    reference: ReferenceLogic,
+    windows: WindowQueue,
+    scans: VecDeque<PendingScan>,
+    poses: PoseHistory,
+    new_windows: Vec<EventWindow>,
+    last_scan_us: Option<TimeUs>,
+    last_cycle_us: Option<TimeUs>,
+    stats: NodeStats,
+    spare: Vec<Vec<KeptPoint>>,
+}
+
+impl<E: EventSource, C: Controller> FusionNode<E, C> {
+    /// A node with validated parameters, an event source and a controller.
+    pub fn new(params: FusionParams, events: E, controller: C) -> Result<Self, FusionError> {
+        params.rig.validate().map_err(FusionError::Params)?;
+        if params.pairing_gate.is_nan() || params.pairing_gate < 0.0 {
+            return Err(FusionError::Params(CoreError::InvalidParameter(
+                "pairing_gate",
+            )));
+        }
+        if params.person_radius.is_nan() || params.person_radius < 0.0 {
+            return Err(FusionError::Params(CoreError::InvalidParameter(
+                "person_radius",
+            )));
+        }
+        if params.scan_period_us == 0 {
+            return Err(FusionError::Params(CoreError::InvalidParameter(
+                "scan_period_us",
+            )));
+        }
+        Ok(Self {
+            track: Track::new(params.track).map_err(FusionError::Params)?,
+            reference: ReferenceLogic::new(params.reference).map_err(FusionError::Params)?,
+            detector: LidarDetector::new(params.lidar.clone()),
+            params,
+            events,
+            controller,
+            pairer: Pairer::new(),
+            windows: WindowQueue::new(16),
+            scans: VecDeque::new(),
+            poses: PoseHistory::new(256),
+            new_windows: Vec::new(),
+            last_scan_us: None,
+            last_cycle_us: None,
+            stats: NodeStats::default(),
+            spare: Vec::new(),
+        })
+    }
+
+    /// The parameters in use.
+    pub fn params(&self) -> &FusionParams {
+        &self.params
+    }
+
+    /// What the node has done so far.
+    pub fn stats(&self) -> NodeStats {
+        self.stats
+    }
+
+    /// The event source (for its own statistics).
+    pub fn events(&self) -> &E {
+        &self.events
+    }
+
+    /// Feeds one message; appends the cycles it completed to `out`.
+    pub fn push(
+        &mut self,
+        input: Input<'_, '_>,
+        out: &mut Vec<CycleOutput>,
+    ) -> Result<(), FusionError> {
+        match input {
+            Input::Pose(t, pose) => {
+                if pose.validate().is_err() || !self.poses.push(t, pose) {
+                    self.stats.out_of_order += 1;
+                }
+            }
+            Input::Events(t, packet) => {
+                self.new_windows.clear();
+                let r = self.events.push_packet(t, packet, &mut self.new_windows);
+                self.take_windows();
+                r.map_err(|message| FusionError::Events {
+                    t_us: t,
+                    seq: packet.seq,
+                    message,
+                })?;
+            }
+            Input::Cloud(t, cloud) => {
+                if self.last_scan_us.is_some_and(|l| t <= l) {
+                    self.stats.out_of_order += 1;
+                    return Ok(());
+                }
+                let mut kept = self.spare.pop().unwrap_or_default();
+                let stats = self
+                    .filter(cloud, &mut kept)
+                    .map_err(|source| FusionError::Cloud { t_us: t, source })?;
+                self.last_scan_us = Some(t);
+                self.scans.push_back(PendingScan {
+                    t_us: t,
+                    stats,
+                    kept,
+                });
+            }
+        }
+        self.run_ready(false, out)
+    }
+
+    /// Ends the input: processes every pending scan and window.
+    pub fn finish(&mut self, out: &mut Vec<CycleOutput>) -> Result<(), FusionError> {
+        self.new_windows.clear();
+        self.events.flush(&mut self.new_windows);
+        self.take_windows();
+        self.run_ready(true, out)
+    }
+
+    fn take_windows(&mut self) {
+        for w in self.new_windows.drain(..) {
+            self.stats.windows += 1;
+            self.windows.push(w);
+        }
+    }
+
+    fn filter(
+        &mut self,
+        cloud: &PointCloud2<'_>,
+        kept: &mut Vec<KeptPoint>,
+    ) -> Result<FilterStats, CloudError> {
+        let layout = lidar::CloudLayout::of(cloud, self.params.lidar.filter.field.name())?;
+        let (stats, _) =
+            lidar::filter::filter(&layout, &cloud.data, &self.params.lidar.filter, kept);
+        Ok(stats)
+    }
+
+    fn run_ready(&mut self, flush: bool, out: &mut Vec<CycleOutput>) -> Result<(), FusionError> {
+        let period = self.params.scan_period_us;
+        let tol = self.params.align_tolerance_us;
+        while let Some(front) = self.scans.front() {
+            let mid = front.t_us + period / 2;
+            let events_past = self.windows.horizon_us().is_some_and(|h| h >= mid + tol);
+            let scans_past = self
+                .last_scan_us
+                .is_some_and(|l| l >= front.t_us + 2 * period);
+            if !(flush || events_past || scans_past) {
+                break;
+            }
+            let Some(scan) = self.scans.pop_front() else {
+                break;
+            };
+            // Windows that ended long before this scan will never match one: run them alone
+            // only if the LiDAR was silent then.
+            let window = self.windows.take_nearest(mid, tol);
+            let r = self.cycle(mid, Some(&scan), window, out);
+            let mut kept = scan.kept;
+            kept.clear();
+            self.spare.push(kept);
+            r?;
+        }
+        // LiDAR silent: event windows alone.
+        let silence = self.params.lidar_silence_us;
+        let horizon = self.windows.horizon_us().unwrap_or(0);
+        let lidar_silent = match self.last_scan_us {
+            None => horizon >= silence || flush,
+            Some(l) => horizon > l + silence,
+        };
+        if lidar_silent && self.scans.is_empty() {
+            let before = if flush {
+                TimeUs::MAX
+            } else {
+                horizon.saturating_sub(tol)
+            };
+            for w in self.windows.take_unused_before(before) {
+                if self.last_scan_us.is_some_and(|l| w.t_end_us <= l + period) {
+                    continue;
+                }
+                self.cycle(w.mid_us(), None, Some(w), out)?;
+            }
+        }
+        Ok(())
+    }
+
+    fn cycle(
+        &mut self,
+        t_us: TimeUs,
+        scan: Option<&PendingScan>,
+        window: Option<EventWindow>,
+        out: &mut Vec<CycleOutput>,
+    ) -> Result<(), FusionError> {
+        if self.last_cycle_us.is_some_and(|l| t_us < l) {
+            self.stats.out_of_order += 1;
+            return Ok(());
+        }
+        self.last_cycle_us = Some(t_us);
+        self.stats.cycles += 1;
+        match (scan.is_some(), window.is_some()) {
+            (true, true) => self.stats.cycles_both_inputs += 1,
+            (true, false) => self.stats.cycles_scan_only += 1,
+            _ => self.stats.cycles_events_only += 1,
+        }
+        let rig = self.params.rig;
+        let core = |stage: &'static str| {
+            move |source| FusionError::Core {
+                stage,
+                t_us,
+                source,
+            }
+        };
+        let have_pose = !self.poses.is_empty();
+        let pose = self.poses.at(t_us).unwrap_or_default();
+
+        // Event side: at most CAPACITY clusters, the ones with the most events.
+        let mut centroids: Vec<ImageCentroid> = window
+            .as_ref()
+            .map(|w| w.centroids.clone())
+            .unwrap_or_default();
+        centroids.retain(|c| c.validate().is_ok());
+        centroids.sort_by_key(|c| std::cmp::Reverse(c.events));
+        centroids.truncate(CAPACITY);
+        let event_bearings = centroids
+            .iter()
+            .map(|c| rig.image_bearing(c))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(core("event bearing"))?;
+
+        // LiDAR side.
+        let (lidar_stats, mut lidar_clusters) = match scan {
+            Some(s) => {
+                let clusters = self.detector.cluster(&s.kept, centroids.len());
+                (s.stats, clusters.to_vec())
+            }
+            None => (FilterStats::default(), Vec::new()),
+        };
+        lidar_clusters.truncate(CAPACITY);
+        let lidar_world = lidar_clusters
+            .iter()
+            .map(|c| rig.lidar_to_world(&c.centroid, &pose))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(core("lidar to world"))?;
+        let lidar_bearings = lidar_clusters
+            .iter()
+            .map(|c| rig.lidar_bearing_from_camera(&c.centroid))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(core("lidar bearing"))?;
+
+        let pairing = self
+            .pairer
+            .pair_bearings(&event_bearings, &lidar_bearings, self.params.pairing_gate)
+            .map_err(core("pairing"))?;
+
+        // Group the paired LiDAR clusters into people, then pick the tracked one.
+        let paired: Vec<usize> = pairing.pairs.iter().map(|p| p.lidar).collect();
+        let groups = group_clusters(&paired, &lidar_world, self.params.person_radius);
+        let candidates: Vec<Target> = groups
+            .iter()
+            .map(|g| merge(g, &lidar_clusters, &lidar_world, true))
+            .collect();
+        let _ = self.track.predict(t_us);
+        let mut target = self.pick(&candidates).cloned();
+        if target.is_none() && candidates.is_empty() && !lidar_clusters.is_empty() {
+            // No pair: the LiDAR alone, only for a cluster the track accepts.
+            let all: Vec<usize> = (0..lidar_clusters.len()).collect();
+            let singles: Vec<Target> =
+                group_clusters(&all, &lidar_world, self.params.person_radius)
+                    .iter()
+                    .map(|g| merge(g, &lidar_clusters, &lidar_world, false))
+                    .collect();
+            let worlds: Vec<Point3> = singles.iter().map(|c| c.world).collect();
+            target = self
+                .track
+                .select(&worlds)
+                .and_then(|i| singles.get(i).cloned());
+        }
+        let observation = match &target {
+            Some(t) if t.fused => Observation::Both { person: t.world },
+            Some(t) => Observation::LidarOnly { person: t.world },
+            None if !event_bearings.is_empty() => Observation::CameraOnly {
+                bearing: self.camera_bearing(&pose, &event_bearings, &rig),
+            },
+            None => Observation::None,
+        };
+        if let Some(t) = &target {
+            self.track.update(t_us, t.world).map_err(core("track"))?;
+            if t.fused {
+                self.stats.fused += 1;
+            }
+        }
+        let track = self.track.estimate();
+        let reference = self
+            .reference
+            .update(&pose, &observation, track.as_ref())
+            .map_err(core("reference"))?;
+        let control = self
+            .controller
+            .control(t_us, &pose, &reference)
+            .map_err(core("controller"))?;
+        out.push(CycleOutput {
+            t_us,
+            pose,
+            have_pose,
+            window: window.map(|mut w| {
+                w.centroids = centroids;
+                w
+            }),
+            event_bearings,
+            have_scan: scan.is_some(),
+            lidar_stats,
+            lidar_clusters,
+            lidar_world,
+            lidar_bearings,
+            pairing,
+            target,
+            observation,
+            track,
+            reference,
+            control,
+        });
+        Ok(())
+    }
+
+    /// The candidate the track accepts (nearest its prediction), or with no track the
+    /// one with the most points.
+    fn pick<'t>(&self, candidates: &'t [Target]) -> Option<&'t Target> {
+        if candidates.is_empty() {
+            return None;
+        }
+        if self.track.estimate().is_some() {
+            let worlds: Vec<Point3> = candidates.iter().map(|c| c.world).collect();
+            return self.track.select(&worlds).and_then(|i| candidates.get(i));
+        }
+        candidates.iter().max_by_key(|c| {
+            (
+                c.lidar.points,
+                std::cmp::Reverse(c.clusters.first().copied()),
+            )
+        })
+    }
+
+    /// The camera-only bearing: the cluster nearest the track's bearing, or the one
+    /// with the most events.
+    fn camera_bearing(&self, pose: &Pose2, bearings: &[f32], _rig: &SensorRig) -> f32 {
+        if let Some(e) = self.track.estimate() {
+            let b = subtrack_core::frames::bearing_to(e.position, pose);
+            return bearings
+                .iter()
+                .copied()
+                .min_by(|a, c| {
+                    subtrack_core::pairing::bearing_difference(*a, b)
+                        .total_cmp(&subtrack_core::pairing::bearing_difference(*c, b))
+                })
+                .unwrap_or(bearings[0]);
+        }
+        bearings[0]
+    }
+}
+
+/// Groups cluster indices whose world positions lie within `radius` of each other
+/// (horizontally, single linkage), each group sorted, groups in order of first index.
+fn group_clusters(indices: &[usize], world: &[Point3], radius: f32) -> Vec<Vec<usize>> {
+    let mut sorted = indices.to_vec();
+    sorted.sort_unstable();
+    sorted.dedup();
+    let mut group_of = vec![usize::MAX; sorted.len()];
+    let mut groups: Vec<Vec<usize>> = Vec::new();
+    for a in 0..sorted.len() {
+        if group_of[a] != usize::MAX {
+            continue;
+        }
+        let g = groups.len();
+        groups.push(vec![sorted[a]]);
+        group_of[a] = g;
+        let mut frontier = vec![a];
+        while let Some(i) = frontier.pop() {
+            for b in 0..sorted.len() {
+                if group_of[b] == usize::MAX
+                    && world[sorted[i]].xy().distance(world[sorted[b]].xy()) <= radius
+                {
+                    group_of[b] = g;
+                    groups[g].push(sorted[b]);
+                    frontier.push(b);
+                }
+            }
+        }
+        groups[g].sort_unstable();
+    }
+    groups
+}
+
+/// Point-weighted centroid of a group of clusters.
+fn merge(group: &[usize], clusters: &[Cluster], world: &[Point3], fused: bool) -> Target {
+    let (mut l, mut w, mut n) = ([0f64; 3], [0f64; 3], 0u32);
+    for &i in group {
+        let c = &clusters[i].centroid;
+        let k = f64::from(c.points);
+        l[0] += f64::from(c.x) * k;
+        l[1] += f64::from(c.y) * k;
+        l[2] += f64::from(c.z) * k;
+        w[0] += f64::from(world[i].x) * k;
+        w[1] += f64::from(world[i].y) * k;
+        w[2] += f64::from(world[i].z) * k;
+        n += c.points;
+    }
+    let k = 1.0 / f64::from(n.max(1));
+    Target {
+        world: Point3::new((w[0] * k) as f32, (w[1] * k) as f32, (w[2] * k) as f32),
+        lidar: LidarCentroid {
+            x: (l[0] * k) as f32,
+            y: (l[1] * k) as f32,
+            z: (l[2] * k) as f32,
+            points: n,
+        },
+        clusters: group.to_vec(),
+        fused,
+    }
+}

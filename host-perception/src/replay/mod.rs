@@ -1,0 +1,528 @@
+//! Replay of ROS 2 MCAP logs through the fusion node, writing the results as
+//! Foxglove-native topics to a new MCAP file.
+//!
+//! Reads `ros2msg`/`cdr` logs (zstd or lz4 chunks, or none) in file order, decodes the
+//! configured topics, feeds the [`FusionNode`] and writes every cycle's outputs (see
+//! `docs/formats.md` for the topics). A log that is truncated or corrupt is replayed as
+//! far as it can be read; where reading stopped is reported, and the output is still a
+//! complete MCAP file. Topics not configured are ignored; a configured topic that never
+//! appears is reported, and the node runs on the others.
+
+pub mod foxglove;
+mod output;
+pub mod synth;
+pub mod writer;
+
+pub use writer::{McapLogWriter, WriteError};
+
+use crate::fusion::{
+    Controller, CycleOutput, EventSource, FusionError, FusionNode, FusionParams, Input,
+};
+use crate::ros::{EventPacket, Odometry, PointCloud2, PoseStamped, schemas};
+use std::cell::Cell;
+use std::collections::BTreeMap;
+use std::io::{IsTerminal, Read, Seek, Write};
+use std::rc::Rc;
+use std::time::{Duration, Instant};
+use subtrack_core::{Pose2, TimeUs};
+use thiserror::Error;
+
+/// What to replay and how.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReplayConfig {
+    /// Topic of `event_camera_msgs/msg/EventPacket`.
+    pub events_topic: String,
+    /// Topic of `sensor_msgs/msg/PointCloud2`.
+    pub cloud_topic: String,
+    /// Topic of `nav_msgs/msg/Odometry` (or `geometry_msgs/msg/PoseStamped`).
+    pub odom_topic: String,
+    /// The world (odometry) frame name used in the output.
+    pub world_frame: String,
+    /// The robot's base frame name used in the output.
+    pub robot_frame: String,
+    /// Copy the input messages of the configured topics into the output.
+    pub copy_inputs: bool,
+    /// Draw a progress bar on stderr (only when stderr is a terminal).
+    pub progress: bool,
+    /// The fusion node's parameters.
+    pub fusion: FusionParams,
+}
+
+impl Default for ReplayConfig {
+    fn default() -> Self {
+        Self {
+            events_topic: "/event_camera/events".into(),
+            cloud_topic: "/ouster/points".into(),
+            odom_topic: "/odom".into(),
+            world_frame: "odom".into(),
+            robot_frame: "base_link".into(),
+            copy_inputs: false,
+            progress: true,
+            fusion: FusionParams::default(),
+        }
+    }
+}
+
+/// A replay that could not run at all (a readable log always yields a summary).
+#[derive(Debug, Error)]
+pub enum ReplayError {
+    /// The output could not be written.
+    #[error(transparent)]
+    Write(#[from] WriteError),
+    /// The node's parameters are invalid.
+    #[error(transparent)]
+    Fusion(#[from] FusionError),
+    /// The input could not be opened or read.
+    #[error("reading {path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The error.
+        source: std::io::Error,
+    },
+}
+
+/// One message that could not be used (the replay went on).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct MessageFault {
+    /// Its topic.
+    pub topic: String,
+    /// Its index in the file (0-based, over all topics).
+    pub index: u64,
+    /// What was wrong.
+    pub error: String,
+}
+
+/// Where and why reading stopped before the end of the file.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Stop {
+    /// Bytes of the file read when the reader gave up (the fault lies in the last
+    /// record read, at most one chunk before this offset).
+    pub byte_offset: u64,
+    /// Messages read before it.
+    pub messages: u64,
+    /// The reader's error.
+    pub error: String,
+}
+
+/// Time spent per stage.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct StageTimes {
+    /// Reading and decompressing the MCAP file.
+    pub read: Duration,
+    /// CDR decoding of the input messages.
+    pub decode: Duration,
+    /// The fusion node (event detection, LiDAR filter and clustering, pairing, track,
+    /// reference, controller).
+    pub fusion: Duration,
+    /// Writing the output.
+    pub write: Duration,
+}
+
+/// What a replay did.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Summary {
+    /// Messages read per topic (all topics, configured or not).
+    pub messages: BTreeMap<String, u64>,
+    /// Topics present but not configured (ignored).
+    pub ignored_topics: Vec<String>,
+    /// Configured topics with no message in the log.
+    pub missing_topics: Vec<String>,
+    /// Messages that could not be used (first 32 kept).
+    pub faults: Vec<MessageFault>,
+    /// How many messages could not be used.
+    pub fault_count: u64,
+    /// Set when reading stopped before the end of the file.
+    pub stopped: Option<Stop>,
+    /// Fusion cycles run.
+    pub cycles: u64,
+    /// Event windows detected.
+    pub event_windows: u64,
+    /// Event clusters over all cycles.
+    pub event_clusters: u64,
+    /// LiDAR clusters over all cycles.
+    pub lidar_clusters: u64,
+    /// Cycles in which both sensors located the person.
+    pub fused: u64,
+    /// Cycles by reference case: both, camera only, LiDAR only, hold.
+    pub cases: [u64; 4],
+    /// First and last message time in the log, µs.
+    pub log_span_us: Option<(TimeUs, TimeUs)>,
+    /// Time per stage.
+    pub times: StageTimes,
+    /// Wall-clock time of the whole replay.
+    pub wall: Duration,
+}
+
+impl Summary {
+    /// Log duration divided by replay wall time (how many times faster than real time).
+    pub fn real_time_factor(&self) -> f64 {
+        match self.log_span_us {
+            Some((a, b)) if self.wall.as_secs_f64() > 0.0 => {
+                (b - a) as f64 * 1e-6 / self.wall.as_secs_f64()
+            }
+            _ => 0.0,
+        }
+    }
+}
+
+impl std::fmt::Display for Summary {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        writeln!(f, "messages per topic:")?;
+        for (t, n) in &self.messages {
+            let note = if self.ignored_topics.contains(t) {
+                " (ignored)"
+            } else {
+                ""
+            };
+            writeln!(f, "  {t}: {n}{note}")?;
+        }
+        for t in &self.missing_topics {
+            writeln!(f, "  {t}: MISSING (the pipeline ran on the other sensors)")?;
+        }
+        if let Some(s) = &self.stopped {
+            writeln!(
+                f,
+                "reading STOPPED after {} messages, {} bytes into the file: {}",
+                s.messages, s.byte_offset, s.error
+            )?;
+        }
+        if self.fault_count > 0 {
+            writeln!(f, "unusable messages: {}", self.fault_count)?;
+            for m in &self.faults {
+                writeln!(f, "  #{} on {}: {}", m.index, m.topic, m.error)?;
+            }
+        }
+        writeln!(
+            f,
+            "detections: {} cycles, {} event windows, {} event clusters, {} LiDAR clusters, {} fused",
+            self.cycles, self.event_windows, self.event_clusters, self.lidar_clusters, self.fused
+        )?;
+        writeln!(
+            f,
+            "reference cases: both {}, camera only {}, LiDAR only {}, hold {}",
+            self.cases[0], self.cases[1], self.cases[2], self.cases[3]
+        )?;
+        let ms = |d: Duration| d.as_secs_f64() * 1e3;
+        writeln!(
+            f,
+            "time per stage: read {:.1} ms, decode {:.1} ms, fusion {:.1} ms, write {:.1} ms; total {:.1} ms",
+            ms(self.times.read),
+            ms(self.times.decode),
+            ms(self.times.fusion),
+            ms(self.times.write),
+            ms(self.wall)
+        )?;
+        if let Some((a, b)) = self.log_span_us {
+            writeln!(
+                f,
+                "log span {:.2} s, real-time factor {:.1}x",
+                (b - a) as f64 * 1e-6,
+                self.real_time_factor()
+            )?;
+        }
+        Ok(())
+    }
+}
+
+/// A reader that counts the bytes it hands out.
+struct Counting<R> {
+    inner: R,
+    n: Rc<Cell<u64>>,
+}
+
+impl<R: Read> Read for Counting<R> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let k = self.inner.read(buf)?;
+        self.n.set(self.n.get() + k as u64);
+        Ok(k)
+    }
+}
+
+struct Progress {
+    enabled: bool,
+    total: u64,
+    last: Option<Instant>,
+}
+
+impl Progress {
+    fn new(enabled: bool, total: u64) -> Self {
+        Self {
+            enabled: enabled && std::io::stderr().is_terminal(),
+            total,
+            last: None,
+        }
+    }
+    fn update(&mut self, done: u64, messages: u64) {
+        if !self.enabled {
+            return;
+        }
+        let now = Instant::now();
+        if self
+            .last
+            .is_some_and(|l| now.duration_since(l) < Duration::from_millis(100))
+        {
+            return;
+        }
+        self.last = Some(now);
+        let frac = if self.total > 0 {
+            (done as f64 / self.total as f64).min(1.0)
+        } else {
+            0.0
+        };
+        let w = 40;
+        let full = (frac * w as f64) as usize;
+        eprint!(
+            "\r[{}{}] {:5.1}%  {} messages",
+            "#".repeat(full),
+            " ".repeat(w - full),
+            frac * 100.0,
+            messages
+        );
+    }
+    fn done(&self) {
+        if self.enabled {
+            eprintln!();
+        }
+    }
+}
+
+/// Pose of an odometry or pose message in the plane.
+fn planar(p: &crate::ros::Pose) -> Pose2 {
+    Pose2::new(p.position[0] as f32, p.position[1] as f32, p.yaw() as f32)
+}
+
+/// Stamp of a message in µs: the header stamp, or the log time when the stamp is zero.
+fn stamp_us(header: &crate::ros::Header, log_time_ns: u64) -> TimeUs {
+    let s = header.stamp.as_micros();
+    if s == 0 { log_time_ns / 1_000 } else { s }
+}
+
+/// Replays `input` (any reader over an MCAP file of `input_len` bytes, for the progress
+/// bar) through a node made of `events` and `controller`, writing to `out`.
+pub fn replay_with<R: Read, W: Write + Seek, E: EventSource, C: Controller>(
+    input: R,
+    input_len: u64,
+    out: W,
+    config: &ReplayConfig,
+    events: E,
+    controller: C,
+) -> Result<(Summary, W), ReplayError> {
+    let started = Instant::now();
+    let mut node = FusionNode::new(config.fusion.clone(), events, controller)?;
+    let mut writer = McapLogWriter::new(out, "")?;
+    let mut out_writer = output::OutputWriter::new(config);
+    let mut summary = Summary::default();
+    let count = Rc::new(Cell::new(0u64));
+    let source = Counting {
+        inner: input,
+        n: Rc::clone(&count),
+    };
+    // A truncated file lacks its end magic; read what is there and report the rest.
+    let reader = mcap::io::MessageReader::new_with_options(
+        source,
+        mcap::sans_io::LinearReaderOptions::default().with_skip_end_magic(false),
+    );
+    let mut progress = Progress::new(config.progress, input_len);
+    let mut cycles: Vec<CycleOutput> = Vec::new();
+    let mut index = 0u64;
+    let fault = |summary: &mut Summary, topic: &str, index: u64, error: String| {
+        summary.fault_count += 1;
+        if summary.faults.len() < 32 {
+            summary.faults.push(MessageFault {
+                topic: topic.to_owned(),
+                index,
+                error,
+            });
+        }
+    };
+    let mut t_read = Instant::now();
+    for item in reader {
+        summary.times.read += t_read.elapsed();
+        let msg = match item {
+            Ok(m) => m,
+            Err(e) => {
+                summary.stopped = Some(Stop {
+                    byte_offset: count.get(),
+                    messages: index,
+                    error: e.to_string(),
+                });
+                break;
+            }
+        };
+        let i = index;
+        index += 1;
+        progress.update(count.get(), index);
+        let topic = msg.channel.topic.as_str();
+        *summary.messages.entry(topic.to_owned()).or_default() += 1;
+        let t_log = msg.log_time / 1_000;
+        summary.log_span_us = Some(match summary.log_span_us {
+            None => (t_log, t_log),
+            Some((a, b)) => (a.min(t_log), b.max(t_log)),
+        });
+        let configured = [
+            &config.events_topic,
+            &config.cloud_topic,
+            &config.odom_topic,
+        ];
+        if !configured.iter().any(|t| t.as_str() == topic) {
+            t_read = Instant::now();
+            continue;
+        }
+        let schema = msg
+            .channel
+            .schema
+            .as_ref()
+            .map(|s| s.name.as_str())
+            .unwrap_or("");
+        if msg.channel.message_encoding != "cdr" {
+            let e = format!(
+                "message encoding `{}` is not cdr",
+                msg.channel.message_encoding
+            );
+            fault(&mut summary, topic, i, e);
+            t_read = Instant::now();
+            continue;
+        }
+        if config.copy_inputs {
+            let tw = Instant::now();
+            if let Some(s) = msg.channel.schema.as_ref() {
+                writer.write_raw(
+                    topic,
+                    &s.name,
+                    &s.encoding,
+                    &s.data,
+                    "cdr",
+                    msg.log_time,
+                    &msg.data,
+                )?;
+            }
+            summary.times.write += tw.elapsed();
+        }
+        let data: &[u8] = &msg.data;
+        let td = Instant::now();
+        let pushed = if topic == config.events_topic && schema == schemas::EVENT_PACKET {
+            match EventPacket::decode(data) {
+                Ok(p) => {
+                    summary.times.decode += td.elapsed();
+                    let tf = Instant::now();
+                    let r = node.push(
+                        Input::Events(stamp_us(&p.header, msg.log_time), &p),
+                        &mut cycles,
+                    );
+                    summary.times.fusion += tf.elapsed();
+                    r.map_err(|e| e.to_string())
+                }
+                Err(e) => Err(format!("EventPacket: {e}")),
+            }
+        } else if topic == config.cloud_topic && schema == schemas::POINT_CLOUD2 {
+            match PointCloud2::decode(data) {
+                Ok(c) => {
+                    summary.times.decode += td.elapsed();
+                    let tf = Instant::now();
+                    let r = node.push(
+                        Input::Cloud(stamp_us(&c.header, msg.log_time), &c),
+                        &mut cycles,
+                    );
+                    summary.times.fusion += tf.elapsed();
+                    r.map_err(|e| e.to_string())
+                }
+                Err(e) => Err(format!("PointCloud2: {e}")),
+            }
+        } else if topic == config.odom_topic
+            && (schema == schemas::ODOMETRY || schema == schemas::POSE_STAMPED)
+        {
+            let decoded = if schema == schemas::ODOMETRY {
+                Odometry::decode(data).map(|o| (stamp_us(&o.header, msg.log_time), planar(&o.pose)))
+            } else {
+                PoseStamped::decode(data)
+                    .map(|o| (stamp_us(&o.header, msg.log_time), planar(&o.pose)))
+            };
+            summary.times.decode += td.elapsed();
+            match decoded {
+                Ok((t, pose)) => node
+                    .push(Input::Pose(t, pose), &mut cycles)
+                    .map_err(|e| e.to_string()),
+                Err(e) => Err(format!("{schema}: {e}")),
+            }
+        } else {
+            Err(format!(
+                "schema `{schema}` is not what this topic should carry"
+            ))
+        };
+        if let Err(e) = pushed {
+            fault(&mut summary, topic, i, e);
+        }
+        let tw = Instant::now();
+        for c in cycles.drain(..) {
+            out_writer.write(&mut writer, &c, &mut summary)?;
+        }
+        summary.times.write += tw.elapsed();
+        t_read = Instant::now();
+    }
+    let tf = Instant::now();
+    if let Err(e) = node.finish(&mut cycles) {
+        fault(&mut summary, "(end of log)", index, e.to_string());
+    }
+    summary.times.fusion += tf.elapsed();
+    let tw = Instant::now();
+    for c in cycles.drain(..) {
+        out_writer.write(&mut writer, &c, &mut summary)?;
+    }
+    let out = writer.finish()?;
+    summary.times.write += tw.elapsed();
+    progress.done();
+    for t in summary.messages.keys() {
+        if ![
+            &config.events_topic,
+            &config.cloud_topic,
+            &config.odom_topic,
+        ]
+        .iter()
+        .any(|c| c.as_str() == t)
+        {
+            summary.ignored_topics.push(t.clone());
+        }
+    }
+    for t in [
+        &config.events_topic,
+        &config.cloud_topic,
+        &config.odom_topic,
+    ] {
+        if !summary.messages.contains_key(t.as_str()) {
+            summary.missing_topics.push(t.clone());
+        }
+    }
+    let ns = node.stats();
+    summary.cycles = ns.cycles;
+    summary.event_windows = ns.windows;
+    summary.fused = ns.fused;
+    summary.wall = started.elapsed();
+    Ok((summary, out))
+}
+
+/// Replays the file at `input` into a new file at `output` with `events` and `controller`.
+pub fn replay_file_with<E: EventSource, C: Controller>(
+    input: &std::path::Path,
+    output: &std::path::Path,
+    config: &ReplayConfig,
+    events: E,
+    controller: C,
+) -> Result<Summary, ReplayError> {
+    let io = |path: &std::path::Path| {
+        let path = path.display().to_string();
+        move |source| ReplayError::Io { path, source }
+    };
+    let f = std::fs::File::open(input).map_err(io(input))?;
+    let len = f.metadata().map(|m| m.len()).unwrap_or(0);
+    let o = std::fs::File::create(output).map_err(io(output))?;
+    let (summary, _) = replay_with(
+        std::io::BufReader::new(f),
+        len,
+        std::io::BufWriter::new(o),
+        config,
+        events,
+        controller,
+    )?;
+    Ok(summary)
+}

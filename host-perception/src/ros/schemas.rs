@@ -1,0 +1,120 @@
+//! `ros2msg` schema texts (the message definition with its dependencies appended, as
+//! `ros2 bag record` stores them), so logs subtrack writes open in Foxglove, `rosbags`
+//! and `ros2 bag` like recorded ones.
+
+/// Separator between a definition and each dependency, as rosbag2 writes it.
+const SEP: &str =
+    "================================================================================\n";
+
+macro_rules! dep {
+    ($name:literal, $body:expr) => {
+        concat!(
+            "================================================================================\n",
+            "MSG: ",
+            $name,
+            "\n",
+            $body
+        )
+    };
+}
+
+const TIME: &str = dep!("builtin_interfaces/Time", "int32 sec\nuint32 nanosec\n");
+const HEADER: &str = dep!(
+    "std_msgs/Header",
+    "builtin_interfaces/Time stamp\nstring frame_id\n"
+);
+
+/// Schema name of `sensor_msgs/msg/PointCloud2`.
+pub const POINT_CLOUD2: &str = "sensor_msgs/msg/PointCloud2";
+/// Schema name of `event_camera_msgs/msg/EventPacket`.
+pub const EVENT_PACKET: &str = "event_camera_msgs/msg/EventPacket";
+/// Schema name of `nav_msgs/msg/Odometry`.
+pub const ODOMETRY: &str = "nav_msgs/msg/Odometry";
+/// Schema name of `geometry_msgs/msg/PoseStamped`.
+pub const POSE_STAMPED: &str = "geometry_msgs/msg/PoseStamped";
+
+/// The `ros2msg` definition of a schema this crate writes, `None` for others.
+pub fn definition(schema: &str) -> Option<String> {
+    let pose = [
+        dep!(
+            "geometry_msgs/Pose",
+            "geometry_msgs/Point position\ngeometry_msgs/Quaternion orientation\n"
+        ),
+        dep!("geometry_msgs/Point", "float64 x\nfloat64 y\nfloat64 z\n"),
+        dep!(
+            "geometry_msgs/Quaternion",
+            "float64 x\nfloat64 y\nfloat64 z\nfloat64 w\n"
+        ),
+    ]
+    .concat();
+    let text = match schema {
+        POINT_CLOUD2 => [
+            "std_msgs/Header header\nuint32 height\nuint32 width\nsensor_msgs/PointField[] fields\n",
+            "bool is_bigendian\nuint32 point_step\nuint32 row_step\nuint8[] data\nbool is_dense\n",
+            HEADER,
+            TIME,
+            dep!(
+                "sensor_msgs/PointField",
+                concat!(
+                    "uint8 INT8=1\nuint8 UINT8=2\nuint8 INT16=3\nuint8 UINT16=4\n",
+                    "uint8 INT32=5\nuint8 UINT32=6\nuint8 FLOAT32=7\nuint8 FLOAT64=8\n",
+                    "string name\nuint32 offset\nuint8 datatype\nuint32 count\n"
+                )
+            ),
+        ]
+        .concat(),
+        EVENT_PACKET => [
+            "std_msgs/Header header\nuint32 height\nuint32 width\nuint64 seq\nuint64 time_base\n",
+            "string encoding\nbool is_bigendian\nuint8[] events\n",
+            HEADER,
+            TIME,
+        ]
+        .concat(),
+        ODOMETRY => [
+            "std_msgs/Header header\nstring child_frame_id\n",
+            "geometry_msgs/PoseWithCovariance pose\ngeometry_msgs/TwistWithCovariance twist\n",
+            HEADER,
+            TIME,
+            dep!(
+                "geometry_msgs/PoseWithCovariance",
+                "geometry_msgs/Pose pose\nfloat64[36] covariance\n"
+            ),
+            &pose,
+            dep!(
+                "geometry_msgs/TwistWithCovariance",
+                "geometry_msgs/Twist twist\nfloat64[36] covariance\n"
+            ),
+            dep!(
+                "geometry_msgs/Twist",
+                "geometry_msgs/Vector3 linear\ngeometry_msgs/Vector3 angular\n"
+            ),
+            dep!("geometry_msgs/Vector3", "float64 x\nfloat64 y\nfloat64 z\n"),
+        ]
+        .concat(),
+        POSE_STAMPED => [
+            "std_msgs/Header header\ngeometry_msgs/Pose pose\n",
+            HEADER,
+            TIME,
+            &pose,
+        ]
+        .concat(),
+        _ => return None,
+    };
+    debug_assert!(text.contains(SEP));
+    Some(text)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_schema_has_its_dependencies() {
+        for s in [POINT_CLOUD2, EVENT_PACKET, ODOMETRY, POSE_STAMPED] {
+            let d = definition(s).unwrap_or_default();
+            assert!(d.contains("MSG: std_msgs/Header"), "{s}");
+            assert!(d.contains("MSG: builtin_interfaces/Time"), "{s}");
+        }
+        assert!(definition("foo/msg/Bar").is_none());
+    }
+}
