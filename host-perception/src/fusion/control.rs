@@ -116,3 +116,58 @@ impl Controller for Pursuit {
         })
     }
 }
+
+/// The core's NMPC behind [`Controller`]: it keeps the previous command for the
+/// rate limits and the warm start, and reports the solver's status.
+#[derive(Debug, Clone)]
+pub struct NmpcController {
+    nmpc: subtrack_core::nmpc::Nmpc<f32>,
+    u_prev: subtrack_core::nmpc::Twist<f32>,
+}
+
+impl NmpcController {
+    /// A controller with validated parameters (the workspace is allocated here, once).
+    pub fn new(params: subtrack_core::nmpc::NmpcParams) -> Result<Self, CoreError> {
+        Ok(Self {
+            nmpc: subtrack_core::nmpc::Nmpc::new(params)?,
+            u_prev: subtrack_core::nmpc::Twist::default(),
+        })
+    }
+
+    /// The parameters in use.
+    pub fn params(&self) -> &subtrack_core::nmpc::NmpcParams {
+        self.nmpc.params()
+    }
+}
+
+impl Controller for NmpcController {
+    fn control(
+        &mut self,
+        _t_us: TimeUs,
+        pose: &Pose2,
+        reference: &Reference,
+    ) -> Result<ControlOutput, CoreError> {
+        use subtrack_core::nmpc::{SolveStatus, Target};
+        let sol = self
+            .nmpc
+            .solve(pose, self.u_prev, &Target::from(reference))?;
+        self.u_prev = sol.command;
+        Ok(ControlOutput {
+            command: Command {
+                v: sol.command.v,
+                omega: sol.command.omega,
+            },
+            path: sol
+                .states
+                .iter()
+                .map(|s| Pose2::new(s.x, s.y, subtrack_core::wrap_angle(s.yaw)))
+                .collect(),
+            status: match sol.status {
+                SolveStatus::Converged => "converged",
+                SolveStatus::IterationLimit => "iteration_limit",
+                SolveStatus::Infeasible => "infeasible",
+                SolveStatus::NumericalError => "numerical_error",
+            },
+        })
+    }
+}

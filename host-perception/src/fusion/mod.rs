@@ -26,7 +26,7 @@ pub mod control;
 pub mod events;
 
 pub use align::{EventWindow, PoseHistory, WindowQueue};
-pub use control::{Command, ControlOutput, Controller, Pursuit};
+pub use control::{Command, ControlOutput, Controller, NmpcController, Pursuit};
 pub use events::{EventParams, PacketDetector};
 
 use crate::lidar::{self, CloudError, Cluster, FilterStats, KeptPoint, LidarDetector, LidarParams};

@@ -541,10 +541,7 @@ mod tests {
         })
         .unwrap();
         assert_eq!(v["entities"][0]["timestamp"]["sec"], 1);
-        assert_eq!(
-            v["entities"][0]["timestamp"]["nsec"],
-            500_001_000u64
-        );
+        assert_eq!(v["entities"][0]["timestamp"]["nsec"], 500_001_000u64);
         let sch: serde_json::Value =
             serde_json::from_str(&schema("foxglove.SceneUpdate").unwrap()).unwrap();
         let props = &sch["properties"]["entities"]["items"]["properties"];

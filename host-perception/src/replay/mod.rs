@@ -46,6 +46,8 @@ pub struct ReplayConfig {
     pub progress: bool,
     /// The fusion node's parameters.
     pub fusion: FusionParams,
+    /// The event detector's parameters.
+    pub events: crate::fusion::EventParams,
 }
 
 impl Default for ReplayConfig {
@@ -59,6 +61,7 @@ impl Default for ReplayConfig {
             copy_inputs: false,
             progress: true,
             fusion: FusionParams::default(),
+            events: crate::fusion::EventParams::default(),
         }
     }
 }
@@ -525,4 +528,23 @@ pub fn replay_file_with<E: EventSource, C: Controller>(
         controller,
     )?;
     Ok(summary)
+}
+
+/// Replays the file at `input` into `output` with the event detector and the NMPC,
+/// the pipeline the robot runs.
+pub fn replay_file(
+    input: &std::path::Path,
+    output: &std::path::Path,
+    config: &ReplayConfig,
+    nmpc: subtrack_core::nmpc::NmpcParams,
+) -> Result<Summary, ReplayError> {
+    let controller = crate::fusion::NmpcController::new(nmpc)
+        .map_err(|e| ReplayError::Fusion(FusionError::Params(e)))?;
+    replay_file_with(
+        input,
+        output,
+        config,
+        crate::fusion::PacketDetector::new(config.events),
+        controller,
+    )
 }
