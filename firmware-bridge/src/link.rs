@@ -304,6 +304,68 @@ pub enum Event {
     },
 }
 
+impl core::fmt::Display for Event {
+    /// One line for the log, saying what happened and what the link does about it.
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            Self::Connected { autopilot, vehicle } => {
+                write!(f, "autopilot connected: {autopilot:?}, {vehicle:?}")
+            }
+            Self::HeartbeatLost { silent_us } => write!(
+                f,
+                "autopilot heartbeat lost ({} ms silent): motion commands stopped",
+                silent_us / 1000
+            ),
+            Self::StreamingStarted => f.write_str("setpoint stream started"),
+            Self::StreamingStopped => f.write_str("setpoint stream stopped"),
+            Self::CommandSent { command, attempt } => {
+                write!(f, "{command:?} sent (attempt {attempt})")
+            }
+            Self::CommandAccepted { command } => write!(f, "{command:?} accepted"),
+            Self::CommandRefused { command, result } => {
+                write!(
+                    f,
+                    "{command:?} REFUSED by the autopilot: {result:?}; OFFBOARD entry abandoned"
+                )
+            }
+            Self::CommandTimedOut { command, attempts } => write!(
+                f,
+                "{command:?} not acknowledged after {attempts} attempts; OFFBOARD entry abandoned"
+            ),
+            Self::OffboardNotConfirmed => {
+                f.write_str("mode change acknowledged but the heartbeat never showed OFFBOARD")
+            }
+            Self::OffboardEntered => f.write_str("autopilot in OFFBOARD"),
+            Self::OffboardLeft { mode } => write!(
+                f,
+                "autopilot left OFFBOARD for {} (no automatic re-entry)",
+                mode.name()
+            ),
+            Self::ArmedChanged { armed } => f.write_str(if *armed {
+                "vehicle armed"
+            } else {
+                "vehicle disarmed"
+            }),
+            Self::PerceptionStale { age_us: Some(a) } => {
+                write!(
+                    f,
+                    "perception stale ({} ms old): holding at zero velocity",
+                    a / 1000
+                )
+            }
+            Self::PerceptionStale { age_us: None } => {
+                f.write_str("no command yet: holding at zero velocity")
+            }
+            Self::PerceptionFresh => f.write_str("perception fresh again: following commands"),
+            Self::StatusText { severity, text } => {
+                let end = text.iter().position(|&c| c == 0).unwrap_or(text.len());
+                let msg = core::str::from_utf8(&text[..end]).unwrap_or("(not UTF-8)");
+                write!(f, "autopilot says ({severity:?}): {msg}")
+            }
+        }
+    }
+}
+
 /// What one [`Link::poll`] produced.
 #[derive(Debug, Default)]
 pub struct Poll {

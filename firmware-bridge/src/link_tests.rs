@@ -784,3 +784,26 @@ fn streaming_into_an_autopilot_already_in_offboard_is_offboard_at_once() {
     assert_eq!(l.state(), LinkState::Offboard);
     assert!(l.poll(0).events.contains(&Event::OffboardEntered));
 }
+
+#[test]
+fn events_read_as_clear_reports() {
+    let e = Event::CommandRefused {
+        command: Px4Command::SetOffboard,
+        result: MavResult::MAV_RESULT_DENIED,
+    };
+    let text = std::format!("{e}");
+    assert!(
+        text.contains("SetOffboard REFUSED") && text.contains("MAV_RESULT_DENIED"),
+        "{text}"
+    );
+    let mut t = [0u8; 50];
+    t[..2].copy_from_slice(b"hi");
+    let s = std::format!(
+        "{}",
+        Event::StatusText {
+            severity: MavSeverity::MAV_SEVERITY_INFO,
+            text: t
+        }
+    );
+    assert!(s.ends_with(": hi"), "{s}");
+}

@@ -290,11 +290,14 @@ fn lost_acks_are_retried_and_exhausted_retries_time_out() {
 #[test]
 fn twenty_percent_packet_loss_still_reaches_offboard() {
     let server = SimServer::start(SimConfig::default(), 20);
+    // At 1 Hz heartbeats a 20 % loss drops a heartbeat every few seconds: the default
+    // 1.5 s timeout would (rightly) trip, so a lossy link gets 3.5 s (three in a row lost).
     let mut b = bridge(
         &server,
         LinkConfig {
             command_timeout_us: 200_000,
             command_attempts: 10,
+            heartbeat_timeout_us: 3_500_000,
             ..Default::default()
         },
     );
@@ -302,7 +305,7 @@ fn twenty_percent_packet_loss_still_reaches_offboard() {
     let t = b.now_us();
     b.link_mut().start_streaming(t).unwrap();
     b.link_mut().request_offboard().unwrap();
-    let events = run_until(&mut b, Duration::from_secs(6), |b, _| {
+    let events = run_until(&mut b, Duration::from_secs(8), |b, _| {
         b.link().state() == LinkState::Offboard
     });
     assert_eq!(b.link().state(), LinkState::Offboard, "{events:?}");

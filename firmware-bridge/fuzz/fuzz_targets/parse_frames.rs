@@ -10,7 +10,9 @@ use subtrack_bridge::{Codec, SigningConfig, SigningKey};
 fuzz_target!(|data: &[u8]| {
     // First byte picks signing on/off and how the input is chunked, as datagrams and
     // serial reads split it differently.
-    let Some((&mode, bytes)) = data.split_first() else { return };
+    let Some((&mode, bytes)) = data.split_first() else {
+        return;
+    };
     let signing = (mode & 1 == 1).then_some(SigningConfig {
         key: SigningKey([0x42; 32]),
         link_id: 0,
@@ -19,7 +21,12 @@ fuzz_target!(|data: &[u8]| {
     });
     let chunk = usize::from(mode >> 1).max(1);
     let mut codec = Codec::new(1, 191, signing);
-    let Ok(mut link) = Link::new(LinkConfig { signing, ..LinkConfig::default() }) else { return };
+    let Ok(mut link) = Link::new(LinkConfig {
+        signing,
+        ..LinkConfig::default()
+    }) else {
+        return;
+    };
     let mut t = 0u64;
     let mut frames = 0u64;
     for c in bytes.chunks(chunk) {
