@@ -811,7 +811,15 @@ fn events_read_as_clear_reports() {
 #[test]
 fn memory_budget_for_firmware() {
     // Everything lives on the stack or in a static on the firmware: keep it small.
-    assert!(core::mem::size_of::<Link>() <= 2048, "Link is {} bytes", core::mem::size_of::<Link>());
-    assert!(core::mem::size_of::<Poll>() <= 2560, "Poll is {} bytes", core::mem::size_of::<Poll>());
+    assert!(
+        core::mem::size_of::<Link>() <= 2048,
+        "Link is {} bytes",
+        core::mem::size_of::<Link>()
+    );
+    assert!(
+        core::mem::size_of::<Poll>() <= 2560,
+        "Poll is {} bytes",
+        core::mem::size_of::<Poll>()
+    );
     assert!(core::mem::size_of::<crate::wire::Codec>() <= 1024);
 }
