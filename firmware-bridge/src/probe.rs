@@ -123,7 +123,20 @@ impl core::fmt::Display for ProbeReport {
                 writeln!(f, "armed      {}", if a.armed { "yes" } else { "no" })?;
                 writeln!(f, "status     {:?}", a.system_status)?;
             }
-            None => writeln!(f, "autopilot  sysid {sys} compid {comp}: NOT HEARD")?,
+            None => {
+                writeln!(f, "autopilot  sysid {sys} compid {comp}: NOT HEARD")?;
+                let other = self
+                    .heard
+                    .iter()
+                    .find(|(_, h)| h.autopilot != MavAutopilot::MAV_AUTOPILOT_INVALID);
+                if let Some(((s, c), h)) = other {
+                    writeln!(
+                        f,
+                        "hint       an autopilot ({}) is at {s}/{c}: set mavlink.autopilot_system_id / autopilot_component_id",
+                        autopilot_name(h.autopilot)
+                    )?;
+                }
+            }
         }
         match &self.pose {
             Some(p) => writeln!(
@@ -169,5 +182,40 @@ impl core::fmt::Display for ProbeReport {
             p.v1_frames,
             self.signature_rejected
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use crate::bridge::HeardComponent;
+    use std::string::ToString;
+
+    #[test]
+    fn report_names_a_misconfigured_autopilot_id() {
+        let r = ProbeReport {
+            endpoint: "udpout:127.0.0.1:14540".into(),
+            seconds: 1.0,
+            autopilot_id: (1, 1),
+            autopilot: None,
+            pose: None,
+            heard: std::vec![(
+                (2, 1),
+                HeardComponent {
+                    autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+                    vehicle: MavType::MAV_TYPE_GROUND_ROVER,
+                    heartbeats: 3
+                },
+            )],
+            rates: std::vec![("HEARTBEAT".into(), 3, 1.0)],
+            status_texts: Vec::new(),
+            parser: ParserStats::default(),
+            signature_rejected: 0,
+        };
+        let text = r.to_string();
+        assert!(text.contains("NOT HEARD"), "{text}");
+        assert!(text.contains("an autopilot (PX4) is at 2/1"), "{text}");
+        assert!(text.contains("HEARTBEAT"), "{text}");
     }
 }
