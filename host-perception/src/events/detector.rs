@@ -12,6 +12,9 @@ use super::cluster::{ClusterConfig, ClusterStats, Clusterer, EventCluster};
 use super::filter::{ConfigError, FilterConfig, Limits, Pixel, check_geometry};
 use super::{Event, EventSink, Geometry};
 
+/// Events a [`DetectorSink`] holds back to process together.
+pub const BATCH: usize = 128;
+
 /// Settings of the detector.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DetectorConfig {
@@ -146,11 +149,27 @@ impl Detector {
         }
     }
 
-    /// Takes a slice of events.
+    /// Takes a slice of events, [`BATCH`] at a time: first touching every event's pixel
+    /// (independent loads the processor overlaps, so the pixel array's cache misses are
+    /// paid in parallel), then updating them in order.
     pub fn push_slice<F: FnMut(&Window<'_>)>(&mut self, events: &[Event], mut on_window: F) {
-        for &e in events {
-            self.push(e, &mut on_window);
+        for batch in events.chunks(BATCH) {
+            self.touch(batch);
+            for &e in batch {
+                self.push(e, &mut on_window);
+            }
         }
+    }
+
+    /// Reads the state of each event's pixel, to bring it into the cache.
+    #[inline(always)]
+    fn touch(&self, batch: &[Event]) {
+        let mut acc = 0u8;
+        for e in batch {
+            let idx = usize::from(e.y) * self.width + usize::from(e.x);
+            acc ^= self.px.get(idx).map_or(0, |p| p.stamp);
+        }
+        core::hint::black_box(acc);
     }
 
     /// Closes the current window (end of stream), reporting it if it holds events.
@@ -163,10 +182,14 @@ impl Detector {
     }
 
     /// An [`EventSink`] that feeds this detector, so a decoder can drive it directly.
+    /// It holds up to [`BATCH`] events back (see [`Detector::push_slice`]); they are
+    /// pushed when it is dropped or [`DetectorSink::flush`]ed.
     pub fn sink<F: FnMut(&Window<'_>)>(&mut self, on_window: F) -> DetectorSink<'_, F> {
         DetectorSink {
             det: self,
             on_window,
+            batch: [Event::default(); BATCH],
+            len: 0,
         }
     }
 
@@ -214,14 +237,37 @@ impl Detector {
 
 /// A decoder's sink that feeds a [`Detector`] (see [`Detector::sink`]).
 #[derive(Debug)]
-pub struct DetectorSink<'a, F> {
+pub struct DetectorSink<'a, F: FnMut(&Window<'_>)> {
     det: &'a mut Detector,
     on_window: F,
+    batch: [Event; BATCH],
+    len: usize,
+}
+
+impl<F: FnMut(&Window<'_>)> DetectorSink<'_, F> {
+    /// Pushes the events held back.
+    pub fn flush(&mut self) {
+        let n = self.len;
+        self.len = 0;
+        self.det.push_slice(&self.batch[..n], &mut self.on_window);
+    }
 }
 
 impl<F: FnMut(&Window<'_>)> EventSink for DetectorSink<'_, F> {
     #[inline(always)]
     fn event(&mut self, e: Event) {
-        self.det.push(e, &mut self.on_window);
+        if let Some(slot) = self.batch.get_mut(self.len) {
+            *slot = e;
+            self.len += 1;
+        }
+        if self.len == BATCH {
+            self.flush();
+        }
+    }
+}
+
+impl<F: FnMut(&Window<'_>)> Drop for DetectorSink<'_, F> {
+    fn drop(&mut self) {
+        self.flush();
     }
 }

@@ -13,6 +13,7 @@
 //! between.
 
 pub mod cluster;
+pub mod csv;
 pub mod dat;
 pub mod detector;
 mod error;

@@ -1,0 +1,150 @@
+//! Criterion benches of the event path, in millions of events per second (Mev/s):
+//! EVT 3.0 decoding alone, and decoding + frequency filter + clustering, each beside the
+//! straightforward baseline of `baseline.rs`, on the real EVK4 recording and on a
+//! synthetic mix (reflectors + 20 Mev/s of background).
+#![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
+
+mod baseline;
+mod cputime;
+
+use std::hint::black_box;
+use std::time::Duration;
+
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use subtrack_perception::events::detector::{Detector, DetectorConfig};
+use subtrack_perception::events::synth::{Edge, Marker, Scene, Source};
+use subtrack_perception::events::{Event, Geometry, evt3, header};
+
+const G: Geometry = Geometry::IMX636;
+
+/// Reflectors (two robots, 10 and 20 Hz), a moving edge, 20 Mev/s of uniform background.
+fn synthetic(ms: u64) -> (Vec<Event>, Vec<u8>) {
+    let mut sc = Scene::new(G, 1);
+    for i in 0..6 {
+        let mut m = Marker::new(
+            150.0 + 180.0 * i as f32,
+            200.0 + 50.0 * i as f32,
+            if i % 2 == 0 { 10.0 } else { 20.0 },
+        );
+        m.half_w = 8.0;
+        m.half_h = 20.0;
+        sc = sc.with(Source::Marker(m));
+    }
+    sc = sc.with(Source::Edge(Edge {
+        x0: 0.0,
+        speed_px_s: 2000.0,
+        y0: 0,
+        y1: 720,
+        events_per_px: 2,
+        jitter_us: 50.0,
+    }));
+    sc = sc.with(Source::Noise(20e6));
+    let mut ev = Vec::new();
+    sc.generate(0, ms * 1000, &mut ev);
+    let bytes = evt3::encode(&ev).unwrap();
+    (ev, bytes)
+}
+
+fn real() -> Option<(Vec<Event>, Vec<u8>)> {
+    let dir = std::env::var("SUBTRACK_DATA_DIR")
+        .unwrap_or_else(|_| concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data").into());
+    let bytes = std::fs::read(format!("{dir}/prophesee/evt3.raw")).ok()?;
+    let body = bytes[header::header_len(&bytes)?..].to_vec();
+    let mut ev = Vec::new();
+    evt3::Decoder::new(G).decode(&body, &mut ev).ok()?;
+    Some((ev, body))
+}
+
+fn decode_fast(bytes: &[u8], out: &mut Vec<Event>) {
+    out.clear();
+    let mut d = evt3::Decoder::new(G);
+    d.decode(bytes, out).unwrap();
+}
+
+fn detect_fast(det: &mut Detector, bytes: &[u8]) -> usize {
+    let mut n = 0;
+    let mut d = evt3::Decoder::new(G);
+    {
+        let mut sink = det.sink(|w| n += w.clusters.len());
+        d.decode(bytes, &mut sink).unwrap();
+    }
+    det.finish(|w| n += w.clusters.len());
+    n
+}
+
+fn detect_baseline(bytes: &[u8]) -> usize {
+    let ev = baseline::decode_evt3(bytes);
+    let mut det = baseline::Detector::default();
+    for e in ev {
+        det.push(e);
+    }
+    det.close();
+    det.windows.iter().map(Vec::len).sum()
+}
+
+fn benches<M: criterion::measurement::Measurement>(c: &mut Criterion<M>) {
+    let mut inputs = vec![("synthetic", synthetic(300))];
+    if let Some(r) = real() {
+        inputs.push(("evk4_recording", r));
+    } else {
+        eprintln!("SKIPPED: the real recording (set SUBTRACK_DATA_DIR)");
+    }
+    for (name, (ev, bytes)) in &inputs {
+        eprintln!(
+            "{name}: {} events, {} bytes ({:.2} bytes/event)",
+            ev.len(),
+            bytes.len(),
+            bytes.len() as f64 / ev.len() as f64
+        );
+        let mut g = c.benchmark_group(format!("evt3_decode/{name}"));
+        g.throughput(Throughput::Elements(ev.len() as u64));
+        let mut out = Vec::with_capacity(ev.len());
+        decode_fast(bytes, &mut out);
+        assert!(out == *ev, "fast decoder disagrees");
+        assert!(
+            baseline::decode_evt3(bytes) == *ev,
+            "baseline decoder disagrees"
+        );
+        g.bench_function("fast", |b| {
+            b.iter(|| decode_fast(black_box(bytes), &mut out))
+        });
+        g.bench_function("baseline", |b| {
+            b.iter(|| baseline::decode_evt3(black_box(bytes)))
+        });
+        g.finish();
+
+        let mut g = c.benchmark_group(format!("decode_filter_cluster/{name}"));
+        g.throughput(Throughput::Elements(ev.len() as u64));
+        let mut det = Detector::new(&DetectorConfig::new(G)).unwrap();
+        g.bench_function("fast", |b| {
+            b.iter(|| detect_fast(&mut det, black_box(bytes)))
+        });
+        g.bench_function("baseline", |b| b.iter(|| detect_baseline(black_box(bytes))));
+        g.finish();
+    }
+}
+
+fn config() -> Criterion {
+    Criterion::default()
+        .sample_size(10)
+        .warm_up_time(Duration::from_secs(1))
+        .measurement_time(Duration::from_secs(3))
+}
+
+criterion_group! {
+    name = wall;
+    config = config();
+    targets = benches
+}
+
+criterion_group! {
+    name = cpu;
+    config = config().with_measurement(cputime::CpuTime);
+    targets = benches_cpu
+}
+
+fn benches_cpu(c: &mut Criterion<cputime::CpuTime>) {
+    benches(c);
+}
+
+criterion_main!(cpu, wall);
