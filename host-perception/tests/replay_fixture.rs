@@ -87,7 +87,7 @@ fn committed_fixture_is_what_the_generator_writes() {
     let c_bytes = std::fs::read(dir().join("person_walk.mcap")).unwrap();
     let c_json = std::fs::read_to_string(dir().join("person_walk.truth.json")).unwrap();
     assert!(
-        c_bytes.len() <= 5 * 1024 * 1024,
+        c_bytes.len() <= 5_000_000,
         "fixture is {} bytes",
         c_bytes.len()
     );

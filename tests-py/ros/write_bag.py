@@ -8,8 +8,8 @@ to the left wears a vest with two retro-reflective bands (0.36 m wide, 10 cm tal
 48) scans at 10 Hz; an IMX636 event camera sees the bands pulse (EVT 3.0, encoded here
 independently of subtrack) each time the beams sweep over them.
 
-The rig matches subtrack's default: LiDAR 0.6 m up and 0.1 m forward of the base, axes
-forward; camera 0.1 m below the LiDAR, fx = fy = 640, cx = 640, cy = 360, 1280x720.
+The rig matches subtrack's default: LiDAR 0.55 m up on the base, axes forward; camera
+8 cm below the LiDAR, fx = fy = 823, cx = 640, cy = 360, 1280x720.
 
 Usage: write_bag.py OUT_DIR   (writes OUT_DIR/OUT_DIR-name_0.mcap and prints a JSON line
 with the ground truth: the bands' centroid in the world frame and the message counts)
@@ -33,9 +33,9 @@ bool is_bigendian
 uint8[] events
 """
 
-LIDAR_MOUNT = (0.1, 0.0, 0.6)
-CAM_IN_LIDAR = (0.0, 0.0, -0.1)
-FX, CX, CY, W, H = 640.0, 640.0, 360.0, 1280, 720
+LIDAR_MOUNT = (0.0, 0.0, 0.55)
+CAM_IN_LIDAR = (0.0, 0.0, -0.08)
+FX, CX, CY, W, H = 823.0, 640.0, 360.0, 1280, 720
 PERSON = (3.0, 0.2)  # world, the panel's centre
 BANDS = [(1.10, 1.20), (1.35, 1.45)]
 BAND_W = 0.36

@@ -132,25 +132,26 @@ impl Default for FusionParams {
     }
 }
 
-/// The default sensor head: a 1280×720 event camera (IMX636) with a 90° horizontal
-/// field of view, 10 cm under an Ouster mounted 0.6 m up and 0.1 m forward, both
-/// facing forward.
+/// The default sensor head, the paper's robot as `subtrack-config` describes it: a
+/// Prophesee EVK4 (IMX636, 1280×720) behind a 4 mm lens (fx = fy = 823 px, a 75°
+/// horizontal field of view) 8 cm under an Ouster OS0 mounted 0.55 m up on the robot's
+/// centre, all facing forward.
 pub fn default_rig() -> SensorRig {
     SensorRig {
         intrinsics: Intrinsics {
-            fx: 640.0,
-            fy: 640.0,
+            fx: 823.0,
+            fy: 823.0,
             cx: 640.0,
             cy: 360.0,
             width: 1280,
             height: 720,
         },
         camera: CameraMount {
-            translation: Point3::new(0.0, 0.0, -0.1),
+            translation: Point3::new(0.0, 0.0, -0.08),
             yaw: 0.0,
         },
         lidar: LidarMount {
-            translation: Point3::new(0.1, 0.0, 0.6),
+            translation: Point3::new(0.0, 0.0, 0.55),
             yaw: 0.0,
         },
     }

@@ -23,7 +23,7 @@ pub struct EuclidParams {
 impl Default for EuclidParams {
     fn default() -> Self {
         Self {
-            radius: 0.4,
+            radius: 0.3,
             min_points: 3,
         }
     }

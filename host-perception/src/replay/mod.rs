@@ -8,11 +8,13 @@
 //! complete MCAP file. Topics not configured are ignored; a configured topic that never
 //! appears is reported, and the node runs on the others.
 
+mod detect;
 pub mod foxglove;
 mod output;
 pub mod synth;
 pub mod writer;
 
+pub use detect::{ClusterLine, DetectSummary, ScanLine, detect_lidar};
 pub use writer::{McapLogWriter, WriteError};
 
 use crate::fusion::{
@@ -229,9 +231,9 @@ impl std::fmt::Display for Summary {
 }
 
 /// A reader that counts the bytes it hands out.
-struct Counting<R> {
-    inner: R,
-    n: Rc<Cell<u64>>,
+pub(crate) struct Counting<R> {
+    pub(crate) inner: R,
+    pub(crate) n: Rc<Cell<u64>>,
 }
 
 impl<R: Read> Read for Counting<R> {

@@ -63,11 +63,11 @@ impl Default for SceneParams {
             rings: 128,
             vertical_fov_deg: 90.0,
             packet_us: 10_000,
-            noise_rate_hz: 20_000.0,
+            noise_rate_hz: 15_000.0,
             seed: 7,
             robot_twist: (0.3, 0.05),
             person: ([3.2, 0.4], [0.35, 0.05]),
-            floor_max_range: 2.5,
+            floor_max_range: 2.2,
             events_delay_us: 0,
             cloud_delay_us: 0,
             topics: [

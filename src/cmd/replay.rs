@@ -1,0 +1,133 @@
+//! `subtrack replay`: run the whole pipeline on a recorded ROS 2 MCAP log and write the
+//! results as Foxglove topics to a new MCAP file.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use subtrack_config::{LidarClustering, ReflectorField, RobotConfig};
+use subtrack_core::nmpc::NmpcParams;
+use subtrack_perception::fusion::{EventParams, FusionParams};
+use subtrack_perception::lidar::{
+    ClusterMethod, EuclidParams, FilterParams, KMeansParams, LidarParams, Threshold, ValueField,
+};
+use subtrack_perception::replay::{ReplayConfig, replay_file};
+
+/// Arguments of `subtrack replay`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The recorded log (ROS 2 MCAP: `ros2msg` schemas, `cdr` messages).
+    pub input: PathBuf,
+    /// Where to write the results.
+    #[arg(long, value_name = "OUT.mcap")]
+    pub out: PathBuf,
+    /// Copy the input messages of the replayed topics into the output too.
+    #[arg(long)]
+    pub copy_inputs: bool,
+    /// Event topic (default: `topics.events` of the configuration).
+    #[arg(long, value_name = "TOPIC")]
+    pub events_topic: Option<String>,
+    /// Point-cloud topic (default: `topics.points`).
+    #[arg(long, value_name = "TOPIC")]
+    pub points_topic: Option<String>,
+    /// Odometry topic (default: `topics.odom`).
+    #[arg(long, value_name = "TOPIC")]
+    pub odom_topic: Option<String>,
+}
+
+/// The LiDAR detector's parameters from the configuration.
+pub fn lidar_params(cfg: &RobotConfig) -> LidarParams {
+    let l = &cfg.lidar;
+    LidarParams {
+        filter: FilterParams {
+            field: match l.reflector_field {
+                ReflectorField::Reflectivity => ValueField::Reflectivity,
+                ReflectorField::Intensity => ValueField::Intensity,
+            },
+            threshold: Threshold::Fixed(l.reflector_threshold),
+            min_range: l.min_range,
+            max_range: l.max_range,
+        },
+        method: match l.clustering {
+            LidarClustering::Euclidean => ClusterMethod::Euclidean(EuclidParams {
+                radius: l.cluster_radius,
+                min_points: l.min_cluster_points,
+            }),
+            LidarClustering::Kmeans => ClusterMethod::KMeans(KMeansParams::default()),
+        },
+    }
+}
+
+/// The NMPC's parameters from the configuration (the rest at their defaults).
+pub fn nmpc_params(cfg: &RobotConfig) -> NmpcParams {
+    let n = &cfg.nmpc;
+    let mut p = NmpcParams {
+        dt: n.dt,
+        w_position: n.w_position,
+        w_heading: n.w_heading,
+        w_terminal: n.w_terminal,
+        w_v: n.w_v,
+        w_omega: n.w_omega,
+        w_dv: n.w_dv,
+        w_domega: n.w_domega,
+        v_min: n.v_min,
+        v_max: n.v_max,
+        omega_max: n.omega_max,
+        dv_max: n.dv_max,
+        domega_max: n.domega_max,
+        ..NmpcParams::default()
+    };
+    p.qp.max_iterations = n.max_iterations.max(1) * p.qp.check_every.max(1);
+    p
+}
+
+/// The replay's configuration from the robot configuration.
+pub fn replay_config(cfg: &RobotConfig) -> ReplayConfig {
+    let period_us = (1e6 / f64::from(cfg.lidar.scan_hz.max(1.0))).round() as u64;
+    let d = EventParams::default();
+    let mut events = EventParams {
+        window_us: (f64::from(cfg.events.window_ms) * 1e3).round() as u64,
+        ..d
+    };
+    events.filter.band.lo_hz = cfg.events.band_hz[0];
+    events.filter.band.hi_hz = cfg.events.band_hz[1];
+    events.cluster.tolerance = cfg.events.freq_tolerance;
+    events.cluster.min_pixels = cfg.events.min_pixels;
+    ReplayConfig {
+        events_topic: cfg.topics.events.clone(),
+        cloud_topic: cfg.topics.points.clone(),
+        odom_topic: cfg.topics.odom.clone(),
+        fusion: FusionParams {
+            rig: cfg.sensor_rig(),
+            lidar: lidar_params(cfg),
+            pairing_gate: cfg.pairing_gate(),
+            track: cfg.track_params(),
+            reference: cfg.reference_params(),
+            scan_period_us: period_us,
+            align_tolerance_us: (f64::from(cfg.fusion.max_sync_ms) * 1e3).round() as u64,
+            lidar_silence_us: 3 * period_us,
+            ..FusionParams::default()
+        },
+        events,
+        ..ReplayConfig::default()
+    }
+}
+
+/// Runs `subtrack replay`.
+pub fn run(args: Args, cfg: &RobotConfig) -> Result<()> {
+    let mut rc = replay_config(cfg);
+    rc.copy_inputs = args.copy_inputs;
+    if let Some(t) = args.events_topic {
+        rc.events_topic = t;
+    }
+    if let Some(t) = args.points_topic {
+        rc.cloud_topic = t;
+    }
+    if let Some(t) = args.odom_topic {
+        rc.odom_topic = t;
+    }
+    let summary = replay_file(&args.input, &args.out, &rc, nmpc_params(cfg))
+        .with_context(|| format!("replaying {}", args.input.display()))?;
+    eprint!("{summary}");
+    eprintln!("wrote {}", args.out.display());
+    Ok(())
+}
