@@ -115,6 +115,9 @@ pub struct Frame<'a> {
     pub cam_end: SensorPose,
     /// LiDARs lighting the scene.
     pub sources: &'a [LightSource],
+    /// Seed of the per-blink draws (a blink's events do not depend on how time is cut
+    /// into windows).
+    pub spot_seed: u64,
     /// The helmet lamp's direction (world yaw) while the person looks back at the
     /// robot; `None` when the lamp points away from the camera.
     pub glare: Option<f64>,
@@ -170,7 +173,7 @@ pub fn render_window(
     let cam = lerp_pose(&frame.cam_start, &frame.cam_end, 0.5);
     let section = frame.mine.section_at(cam.origin);
     let dt_s = (t1 - t0) as f64 * 1e-6;
-    reflectors(cfg, frame, &cam, section, t0, t1, rng, out);
+    reflectors(cfg, frame, &cam, section, t0, t1, out);
     // Background activity: uniform in space and time, random polarity.
     let rate = match section {
         Section::Entrance => cfg.noise_rate[0],
@@ -351,7 +354,6 @@ fn reflectors(
     section: Section,
     t0: u64,
     t1: u64,
-    rng: &mut Rng,
     out: &mut Vec<CamEvent>,
 ) {
     let mine = frame.mine;
@@ -394,8 +396,24 @@ fn reflectors(
             lit_columns[u as usize] = true;
         }
     }
+    let margin = cfg.off_delay_us + 5.0 * cfg.jitter_us;
+    let (lo_t, hi_t) = (t0 as f64 - margin, t1 as f64 + 5.0 * cfg.jitter_us);
     for (u, _) in lit_columns.iter().enumerate().filter(|(_, l)| **l) {
         let psi = cam.yaw - ((u as f64 + 0.5 - cfg.cx) / cfg.fx).atan();
+        // Skip columns no beam sweeps during the window (the own LiDAR is above the
+        // camera, so its sweep time follows from the column's azimuth).
+        let maybe = frame.sources.iter().any(|src| {
+            if !src.own {
+                return true;
+            }
+            let frac = LidarConfig::sweep_fraction(crate::geom::wrap(psi - src.pose.yaw));
+            let period = src.lidar.period_us() as f64;
+            let k = ((lo_t - 2000.0 - src.phase_us as f64 - frac * period) / period).ceil();
+            src.phase_us as f64 + (k + frac) * period < hi_t + 2000.0
+        });
+        if !maybe {
+            continue;
+        }
         let d = V2::from_angle(psi);
         let hits = mine.cast(cam.origin, d, 60.0);
         let wall = hits.wall.unwrap_or(60.0);
@@ -419,12 +437,13 @@ fn reflectors(
             None => (pt - person.position).unit(),
             Some(_) => (cam.origin - pt).unit(),
         };
-        for src in frame.sources {
+        for (si, src) in frame.sources.iter().enumerate() {
             let to_src = src.pose.origin - pt;
             let h = to_src.norm();
             if h < 0.05 || normal.dot(to_src.unit()) <= 0.05 {
                 continue;
             }
+            let mut gain = 1.0;
             if !src.own {
                 // Light from elsewhere must reach the reflector, and come back to the
                 // camera within the reflector's return cone.
@@ -438,9 +457,7 @@ fn reflectors(
                     .clamp(-1.0, 1.0)
                     .acos();
                 let k = obs / cfg.observation_deg.to_radians();
-                if !rng.chance((-k * k).exp()) {
-                    continue;
-                }
+                gain = (-k * k).exp();
             }
             // Sweep timing: when this source's beam points at the reflector.
             let az = ((-to_src).angle() - src.pose.yaw + PI).rem_euclid(2.0 * PI) - PI;
@@ -459,26 +476,37 @@ fn reflectors(
                     continue;
                 }
                 let v = cfg.cy - cfg.fy * (z - cam.z) / depth;
-                let p_fire = contrast * (1.0 - (h / 40.0).min(1.0) * 0.6);
-                // Each revolution of this source that lights the point inside the window.
-                let first = ((t0 as f64 - src.phase_us as f64 - frac * period) / period).ceil();
+                let p_fire = gain * contrast * (1.0 - (h / 40.0).min(1.0) * 0.6);
+                // Each revolution of this source that lights the point near the window;
+                // a blink's draws come from its own seed, so an ON and its OFF agree
+                // when they fall in different windows.
+                let first = ((lo_t - src.phase_us as f64 - frac * period) / period).ceil();
                 let mut kk = first;
                 loop {
                     let t_on = src.phase_us as f64 + (kk + frac) * period;
-                    if t_on >= t1 as f64 {
+                    if t_on >= hi_t {
                         break;
                     }
+                    let rev = kk as i64 as u64;
                     kk += 1.0;
-                    if t_on < t0 as f64 {
-                        continue;
-                    }
                     let r0 = (v - half_rows).round() as i32;
                     for y in r0..r0 + cfg.spot_rows as i32 {
-                        if y < 0 || y >= cfg.height as i32 || !rng.chance(p_fire) {
+                        if y < 0 || y >= cfg.height as i32 {
                             continue;
                         }
-                        let ton = t_on + rng.normal() * cfg.jitter_us;
-                        let toff = ton + cfg.off_delay_us + rng.normal() * cfg.jitter_us;
+                        let key = frame
+                            .spot_seed
+                            .wrapping_add((si as u64) << 56)
+                            .wrapping_add(rev.wrapping_mul(0x9E37_79B9))
+                            .wrapping_add((u as u64) << 20)
+                            .wrapping_add((y as u64) << 8)
+                            .wrapping_add(u64::from(ring));
+                        let mut sr = Rng::new(key);
+                        if !sr.chance(p_fire) {
+                            continue;
+                        }
+                        let ton = t_on + sr.normal() * cfg.jitter_us;
+                        let toff = ton + cfg.off_delay_us + sr.normal() * cfg.jitter_us;
                         for (t, on) in [(ton, true), (toff, false)] {
                             if t >= t0 as f64 && t < t1 as f64 {
                                 out.push(CamEvent {
@@ -550,6 +578,7 @@ mod tests {
             cam_start: cam,
             cam_end: cam,
             sources: &src,
+            spot_seed: 7,
             glare: None,
         };
         let mut rng = Rng::new(3);
@@ -600,6 +629,7 @@ mod tests {
             cam_start: cam,
             cam_end: cam,
             sources: &src,
+            spot_seed: 7,
             glare: Some(PI),
         };
         let mut rng = Rng::new(4);

@@ -2,17 +2,18 @@
 //! real decoders and fusion node; the NMPC's command sent by the real MAVLink link over
 //! UDP loopback to a simulated PX4, whose commanded velocity drives the vehicle model.
 //!
-//! One run, on one simulated clock (µs), in 10 ms ticks:
+//! One run, on one simulated clock (µs), in 5 ms ticks:
 //! 1. MAVLink: the simulated PX4 publishes HEARTBEAT and ODOMETRY (from the wheel
 //!    odometry, with its drift) and the link answers with heartbeats and setpoints; the
 //!    bytes cross real UDP sockets on 127.0.0.1, optionally losing datagrams.
 //! 2. The vehicle follows the autopilot's commanded velocity (zero outside OFFBOARD).
-//! 3. At the end of each LiDAR revolution the scan (`PointCloud2`, ouster-ros layout)
-//!    and the camera's events for that revolution (EVT 3.0 words in `EventPacket`s
-//!    every 4 ms) are rendered from the recorded truth, CDR-encoded, written to the
-//!    MCAP log, decoded again and fed with the link's pose fixes (`nav_msgs/Odometry`)
-//!    to the fusion node in log-time order — the same order `subtrack replay` reads
-//!    them from the file. The node's newest command goes to the link.
+//! 3. Each tick the camera's events of the last 5 ms (EVT 3.0 words in one
+//!    `EventPacket`, as the Prophesee driver publishes a packet every few ms) and, at
+//!    the end of each LiDAR revolution, the scan (`PointCloud2`, ouster-ros layout)
+//!    are rendered from the recorded truth, CDR-encoded, written to the MCAP log,
+//!    decoded again and fed with the link's pose fixes (`nav_msgs/Odometry`) to the
+//!    fusion node in log-time order — the same order `subtrack replay` reads them
+//!    from the file. The node's newest command goes to the link.
 //!
 //! Nothing from the truth reaches the pipeline except through those messages.
 
@@ -21,7 +22,6 @@ use crate::geom::{V2, wrap};
 use crate::lidar::{Actors, OtherRobot, SensorPose, render_scan};
 use crate::metrics::{self, CycleSample, MetricParams, Metrics, Timing, TruthSample};
 use crate::person::{PersonState, Vest};
-use crate::pipeline::{Evt3Source, NmpcController, detector_config};
 use crate::report::{self, Marker};
 use crate::rng::Rng;
 use crate::scenario::{Fault, Scenario};
@@ -39,8 +39,9 @@ use subtrack_bridge::{Event as LinkEvent, Link, LinkConfig, LinkState, VelocityC
 use subtrack_core::Pose2;
 use subtrack_core::frames::SensorRig;
 use subtrack_core::nmpc::NmpcParams;
-use subtrack_perception::events::Geometry;
 use subtrack_perception::events::evt3::Encoder;
+use subtrack_perception::fusion::control::NmpcController;
+use subtrack_perception::fusion::events::{EventParams, PacketDetector};
 use subtrack_perception::fusion::{CycleOutput, FusionNode, FusionParams, Input, default_rig};
 use subtrack_perception::lidar::cloud::{OUSTER_POINT_STEP, ouster_fields};
 use subtrack_perception::replay::{McapLogWriter, WriteError};
@@ -363,7 +364,16 @@ impl Stages {
     }
 }
 
-const TICK_US: u64 = 10_000;
+/// The safety distance the metrics check, metres (the paper's 1.5 m).
+pub const STANDOFF_M: f64 = 1.5;
+/// The distance the simulated robot is configured to follow at (the reference
+/// logic's `standoff`), metres: 1.5 m plus the braking-and-latency margin at walking
+/// speed.
+pub const FOLLOW_M: f64 = 2.0;
+/// The simulation step: vehicle, MAVLink exchange and one event packet, µs.
+const TICK_US: u64 = 5_000;
+/// How far (in time) the second robot trails ours, µs.
+const OTHER_LAG_US: f64 = 2.5e6;
 
 fn active(faults: &[Fault], t: f64, pick: impl Fn(&Fault) -> Option<(f64, f64)>) -> bool {
     faults.iter().filter_map(pick).any(|(a, b)| t >= a && t < b)
@@ -392,17 +402,37 @@ pub fn run(scn: &Scenario, opts: &SimOptions) -> Result<RunOutcome, SimError> {
         cy: f64::from(k.cy),
         ..CameraConfig::default()
     };
-    let geometry = Geometry::new(cam.width, cam.height);
-    let fusion = FusionParams {
+    // The reference logic aims at, and the NMPC keeps, one distance; the robot is
+    // configured to follow at FOLLOW_M so that braking and latency when the person
+    // stops dead stay outside the 1.5 m standoff the metrics check.
+    let mut fusion = FusionParams {
         scan_period_us: period_us,
         align_tolerance_us: period_us,
         lidar_silence_us: 3 * period_us,
         ..FusionParams::default()
     };
-    let standoff = f64::from(fusion.reference.standoff);
-    let nmpc = NmpcParams::default();
+    fusion.reference.standoff = FOLLOW_M as f32;
+    let standoff = STANDOFF_M;
+    // The fusion node calls the controller once per LiDAR scan, so the NMPC's step is
+    // the scan period, with its per-step rate limits scaled to keep the default
+    // accelerations (2 m/s², 3 rad/s²).
+    let d = NmpcParams::default();
+    let dt = period_us as f32 * 1e-6;
+    let nmpc = NmpcParams {
+        dt,
+        dv_max: d.dv_max / d.dt * dt,
+        domega_max: d.domega_max / d.dt * dt,
+        ..d
+    };
     let reverse_speed = f64::from(-nmpc.v_min).max(0.0);
-    let events = Evt3Source::new(detector_config(geometry, scan_hz)).map_err(SimError::Config)?;
+    let mut event_params = EventParams {
+        window_us: period_us,
+        ..EventParams::default()
+    };
+    if scan_hz > 15.0 {
+        event_params.filter.band = subtrack_perception::events::filter::Band::OUSTER_20HZ;
+    }
+    let events = PacketDetector::new(event_params);
     let controller =
         NmpcController::new(nmpc).map_err(|e| SimError::Config(format!("NMPC: {e}")))?;
     let mut node = FusionNode::new(fusion.clone(), events, controller)
@@ -469,12 +499,13 @@ pub fn run(scn: &Scenario, opts: &SimOptions) -> Result<RunOutcome, SimError> {
     let mut min_wall = f64::INFINITY;
     let mut link_log: Vec<(f64, String)> = Vec::new();
     let mut jumped = vec![false; scn.faults.len()];
-    let packet_us = if period_us.is_multiple_of(4_000) {
-        4_000
-    } else {
-        5_000
-    };
     let mut events_buf: Vec<CamEvent> = Vec::new();
+    if !period_us.is_multiple_of(TICK_US) {
+        return Err(SimError::Config(format!(
+            "the LiDAR period ({period_us} us) must be a multiple of the {TICK_US} us step"
+        )));
+    }
+    let spot_seed = root.fork(7).next_u64();
 
     let push_tick = |ticks: &mut Vec<Tick>,
                      truth: &mut Vec<TruthSample>,
@@ -589,14 +620,11 @@ pub fn run(scn: &Scenario, opts: &SimOptions) -> Result<RunOutcome, SimError> {
         let t_next = t_us + TICK_US;
         push_tick(&mut ticks, &mut truth, t_next, &vehicle, &odom);
 
-        // 3. Sensors at the end of each revolution.
-        if !t_next.is_multiple_of(period_us) {
-            continue;
-        }
-        let t0 = t_next - period_us;
+        // 3. Sensors: the camera's events for this tick, and at the end of each
+        //    revolution the LiDAR scan.
         let pose_at = |tu: f64| -> (V2, f64) {
             let idx = tu / TICK_US as f64;
-            let i = (idx.floor() as usize).min(ticks.len() - 1);
+            let i = (idx.floor().max(0.0) as usize).min(ticks.len() - 1);
             let j = (i + 1).min(ticks.len() - 1);
             let f = idx - i as f64;
             let (a, b) = (&ticks[i], &ticks[j]);
@@ -607,11 +635,15 @@ pub fn run(scn: &Scenario, opts: &SimOptions) -> Result<RunOutcome, SimError> {
         };
         let other_at = |tu: f64| -> Option<OtherRobot> {
             second?;
-            let lag = 2.5e6;
-            let (p, yaw) = pose_at((tu - lag).max(0.0));
+            let (p, yaw) = pose_at((tu - OTHER_LAG_US).max(0.0));
+            // Before it has a history, the other robot waits behind ours.
+            let back = if tu < OTHER_LAG_US {
+                2.5 - tu * 1e-6
+            } else {
+                0.0
+            };
             Some(OtherRobot {
-                position: p - V2::from_angle(yaw) * if tu < lag { 2.5 - tu * 1e-6 } else { 0.0 }
-                    + V2::from_angle(yaw).perp() * 0.6,
+                position: p - V2::from_angle(yaw) * back + V2::from_angle(yaw).perp() * 0.6,
                 radius: 0.35,
                 height: 0.7,
             })
@@ -620,11 +652,105 @@ pub fn run(scn: &Scenario, opts: &SimOptions) -> Result<RunOutcome, SimError> {
             person: route.state_at(tu * 1e-6),
             other: other_at(tu),
         };
+        let (c0, c1) = (t_us, t_next);
+        let mid = (c0 + c1) as f64 / 2.0;
+        let (p_start, y_start) = pose_at(c0 as f64);
+        let (p_end, y_end) = pose_at(c1 as f64);
+        let (p_mid, y_mid) = pose_at(mid);
+        let actors = actors_at(mid);
+        let person: PersonState = actors.person;
+        let glare_fault = active(&scn.faults, mid * 1e-6, |f| match f {
+            Fault::Glare(a, b) => Some((*a, *b)),
+            _ => None,
+        });
+        let glare = if person.looking_back {
+            Some(person.heading)
+        } else if glare_fault {
+            Some((head.camera(p_mid, y_mid).origin - person.position).angle())
+        } else {
+            None
+        };
+        let mut sources = vec![LightSource {
+            pose: head.lidar(p_mid, y_mid),
+            lidar,
+            phase_us: 0,
+            own: true,
+        }];
+        if let (Some(hz), Some(o)) = (second, actors.other) {
+            let (_, oy) = pose_at((mid - OTHER_LAG_US).max(0.0));
+            let mut l2 = lidar;
+            l2.rate_hz = hz;
+            l2.azimuth_window_deg = None;
+            sources.push(LightSource {
+                pose: SensorPose {
+                    origin: o.position,
+                    z: o.height + 0.1,
+                    yaw: oy,
+                },
+                lidar: l2,
+                phase_us: second_phase,
+                own: false,
+            });
+        }
+        let frame = Frame {
+            mine: &mine,
+            vest: &vest,
+            actors,
+            cam_start: head.camera(p_start, y_start),
+            cam_end: head.camera(p_end, y_end),
+            sources: &sources,
+            spot_seed,
+            glare,
+        };
+        events_buf.clear();
+        stages.time("render camera", || {
+            render_window(&cam, &frame, c0, c1, &hot, &mut cam_rng, &mut events_buf)
+        });
+        let camera_down = active(&scn.faults, mid * 1e-6, |f| match f {
+            Fault::CameraDropout(a, b) => Some((*a, *b)),
+            _ => None,
+        });
+        if !camera_down {
+            let pkt = stages.time("encode", || -> Result<Vec<u8>, SimError> {
+                let mut words = Vec::new();
+                for e in &events_buf {
+                    encoder
+                        .push(
+                            subtrack_perception::events::Event {
+                                t: e.t_us,
+                                x: e.x,
+                                y: e.y,
+                                p: u8::from(e.on),
+                            },
+                            &mut words,
+                        )
+                        .map_err(|e| SimError::Pipeline(format!("EVT3 encoder: {e}")))?;
+                }
+                encoder.flush(&mut words);
+                // The driver stamps a packet with the time of its first event.
+                let stamp = events_buf.first().map_or(c0, |e| e.t_us);
+                let pkt = EventPacket {
+                    header: Header::new(stamp * 1000, "camera"),
+                    height: u32::from(cam.height),
+                    width: u32::from(cam.width),
+                    seq,
+                    time_base: 0,
+                    encoding: "evt3".into(),
+                    is_bigendian: false,
+                    events: words.into(),
+                };
+                Ok(pkt.encode())
+            })?;
+            seq += 1;
+            outbox.push((c1 * 1000, Msg::Events(pkt)));
+        }
+        let end_of_scan = t_next.is_multiple_of(period_us);
+        let t0 = t_next.saturating_sub(period_us);
         let lidar_down = active(&scn.faults, t0 as f64 * 1e-6, |f| match f {
             Fault::LidarDropout(a, b) => Some((*a, *b)),
             _ => None,
         });
-        if !lidar_down {
+        if end_of_scan && !lidar_down {
             let scan = stages.time("render lidar", || {
                 render_scan(
                     &lidar,
@@ -655,111 +781,6 @@ pub fn run(scn: &Scenario, opts: &SimOptions) -> Result<RunOutcome, SimError> {
                 .encode()
             });
             outbox.push((t_next * 1000, Msg::Cloud(cdr)));
-        }
-        // The camera over the same revolution.
-        let mid = t0 as f64 + period_us as f64 / 2.0;
-        let (p_start, y_start) = pose_at(t0 as f64);
-        let (p_end, y_end) = pose_at(t_next as f64);
-        let (p_mid, y_mid) = pose_at(mid);
-        let actors = actors_at(mid);
-        let person: PersonState = actors.person;
-        let glare_fault = active(&scn.faults, mid * 1e-6, |f| match f {
-            Fault::Glare(a, b) => Some((*a, *b)),
-            _ => None,
-        });
-        let glare = if person.looking_back {
-            Some(person.heading)
-        } else if glare_fault {
-            Some((head.camera(p_mid, y_mid).origin - person.position).angle())
-        } else {
-            None
-        };
-        let mut sources = vec![LightSource {
-            pose: head.lidar(p_mid, y_mid),
-            lidar,
-            phase_us: 0,
-            own: true,
-        }];
-        if let (Some(hz), Some(o)) = (second, actors.other) {
-            let (_, oy) = pose_at((mid - 2.5e6).max(0.0));
-            let mut l2 = lidar;
-            l2.rate_hz = hz;
-            l2.azimuth_window_deg = None;
-            sources.push(LightSource {
-                pose: SensorPose {
-                    origin: o.position,
-                    z: o.height + 0.1,
-                    yaw: oy,
-                },
-                lidar: l2,
-                phase_us: second_phase,
-                own: false,
-            });
-        }
-        let frame = Frame {
-            mine: &mine,
-            vest: &vest,
-            actors,
-            cam_start: head.camera(p_start, y_start),
-            cam_end: head.camera(p_end, y_end),
-            sources: &sources,
-            glare,
-        };
-        events_buf.clear();
-        stages.time("render camera", || {
-            render_window(
-                &cam,
-                &frame,
-                t0,
-                t_next,
-                &hot,
-                &mut cam_rng,
-                &mut events_buf,
-            )
-        });
-        let camera_down = active(&scn.faults, mid * 1e-6, |f| match f {
-            Fault::CameraDropout(a, b) => Some((*a, *b)),
-            _ => None,
-        });
-        if !camera_down {
-            stages.time("encode", || -> Result<(), SimError> {
-                let mut i = 0;
-                let mut p0 = t0;
-                while p0 < t_next {
-                    let p1 = p0 + packet_us;
-                    let mut words = Vec::new();
-                    while i < events_buf.len() && events_buf[i].t_us < p1 {
-                        let e = events_buf[i];
-                        encoder
-                            .push(
-                                subtrack_perception::events::Event {
-                                    t: e.t_us,
-                                    x: e.x,
-                                    y: e.y,
-                                    p: u8::from(e.on),
-                                },
-                                &mut words,
-                            )
-                            .map_err(|e| SimError::Pipeline(format!("EVT3 encoder: {e}")))?;
-                        i += 1;
-                    }
-                    encoder.flush(&mut words);
-                    let pkt = EventPacket {
-                        header: Header::new(p0 * 1000, "camera"),
-                        height: u32::from(cam.height),
-                        width: u32::from(cam.width),
-                        seq,
-                        time_base: 0,
-                        encoding: "evt3".into(),
-                        is_bigendian: false,
-                        events: words.into(),
-                    };
-                    seq += 1;
-                    outbox.push((p1 * 1000, Msg::Events(pkt.encode())));
-                    p0 = p1;
-                }
-                Ok(())
-            })?;
         }
         // Feed the node and the log in log-time order.
         outbox.sort_by_key(|(t, m)| (*t, m.order()));
@@ -842,7 +863,9 @@ pub fn run(scn: &Scenario, opts: &SimOptions) -> Result<RunOutcome, SimError> {
                 c.t_us,
             );
         }
-        if let Some(w) = writer.as_mut() {
+        if let Some(w) = writer.as_mut()
+            && end_of_scan
+        {
             let (bc, bz) = vest.band_centroid(&person);
             let msg = serde_json::json!({
                 "t_us": t_next,
@@ -876,6 +899,7 @@ pub fn run(scn: &Scenario, opts: &SimOptions) -> Result<RunOutcome, SimError> {
 
     let mp = MetricParams {
         standoff,
+        follow: FOLLOW_M,
         reverse_speed,
         warmup_s: route.lead_in_s + 5.0,
     };
@@ -1073,6 +1097,7 @@ pub fn run_to_dir(scn: &Scenario, seed: u64, dir: &Path) -> Result<RunOutcome, S
         &out.metrics,
         &out.markers,
         scn.full_map,
+        FOLLOW_M,
     );
     std::fs::write(dir.join("report.svg"), svg).map_err(io_err("write report.svg"))?;
     std::fs::write(dir.join("metrics.json"), out.to_json())

@@ -8,7 +8,6 @@ pub mod harness;
 pub mod lidar;
 pub mod metrics;
 pub mod person;
-pub mod pipeline;
 pub mod report;
 pub mod rng;
 pub mod scenario;

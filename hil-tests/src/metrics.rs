@@ -84,7 +84,7 @@ pub struct Metrics {
     /// Smallest distance while the person approached faster than the robot can back
     /// away, metres (infinite when never outrun).
     pub min_distance_outrun_m: f64,
-    /// RMS of (distance − standoff) while the person walks, metres.
+    /// RMS of (distance − following distance) while the person walks, metres.
     pub following_rms_m: f64,
     /// Mean robot–person distance while the person walks, metres.
     pub following_mean_m: f64,
@@ -129,8 +129,10 @@ pub const FALSE_RADIUS_M: f64 = 1.0;
 /// Inputs to [`compute`] besides the samples.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MetricParams {
-    /// Standoff distance, metres.
+    /// Standoff (safety) distance, metres.
     pub standoff: f64,
+    /// The distance the robot is told to follow at, metres.
+    pub follow: f64,
     /// The robot's fastest reverse speed (magnitude), m/s.
     pub reverse_speed: f64,
     /// Samples before this time are not scored for following (start-up), seconds.
@@ -172,7 +174,7 @@ pub fn compute(
             }
         }
         if b.t >= p.warmup_s && b.person_vel.norm() > 0.1 {
-            fe2 += (d - p.standoff).powi(2);
+            fe2 += (d - p.follow).powi(2);
             fsum += d;
             fn_ += 1;
         }
@@ -354,6 +356,7 @@ mod tests {
     fn violations_and_outrun_are_told_apart() {
         let p = MetricParams {
             standoff: 1.5,
+            follow: 1.5,
             reverse_speed: 0.7,
             warmup_s: 0.0,
         };
@@ -394,6 +397,7 @@ mod tests {
         ];
         let p = MetricParams {
             standoff: 1.5,
+            follow: 1.5,
             reverse_speed: 0.7,
             warmup_s: 0.0,
         };

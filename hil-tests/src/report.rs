@@ -63,6 +63,7 @@ pub fn svg(
     metrics: &Metrics,
     markers: &[Marker],
     full_map: bool,
+    follow_m: f64,
 ) -> String {
     // The area shown: the whole mine, or the run's paths with a margin.
     let (lo, hi) = if full_map || truth.is_empty() {
@@ -89,7 +90,7 @@ pub fn svg(
         top,
         height: map_h,
     };
-    let plot_top = top + map_h + 60.0;
+    let plot_top = top + map_h + 95.0;
     let total_h = plot_top + PLOT_H + 60.0;
     let mut s = String::new();
     let _ = write!(
@@ -174,11 +175,23 @@ pub fn svg(
             v.y(c) - 3.5
         );
     }
-    // Paths: person (green), robot (blue), estimates (red dots).
+    // Estimates (red dots) under the person's path (green) and the robot's (blue).
+    let est_step = (cycles.len() / 3000).max(1);
+    for c in cycles.iter().step_by(est_step) {
+        if let Some(e) = c.estimate {
+            let fill = if c.fused { "#e0301e" } else { "#ff9f9f" };
+            let _ = writeln!(
+                s,
+                r#"<circle cx="{:.1}" cy="{:.1}" r="2.2" fill="{fill}" fill-opacity="0.8"/>"#,
+                v.x(e),
+                v.y(e)
+            );
+        }
+    }
     let step = (truth.len() / 4000).max(1);
     let _ = writeln!(
         s,
-        r##"<polyline points="{}" fill="none" stroke="#18a558" stroke-width="2.5"/>"##,
+        r##"<polyline points="{}" fill="none" stroke="#18a558" stroke-width="1.6"/>"##,
         polyline(&v, truth.iter().step_by(step).map(|t| t.person))
     );
     let _ = writeln!(
@@ -186,18 +199,6 @@ pub fn svg(
         r##"<polyline points="{}" fill="none" stroke="#1f5fd6" stroke-width="2" stroke-dasharray="6 3"/>"##,
         polyline(&v, truth.iter().step_by(step).map(|t| t.robot))
     );
-    let est_step = (cycles.len() / 3000).max(1);
-    for c in cycles.iter().step_by(est_step) {
-        if let Some(e) = c.estimate {
-            let fill = if c.fused { "#e0301e" } else { "#ff9f9f" };
-            let _ = writeln!(
-                s,
-                r#"<circle cx="{:.1}" cy="{:.1}" r="1.8" fill="{fill}"/>"#,
-                v.x(e),
-                v.y(e)
-            );
-        }
-    }
     if let (Some(a), Some(b)) = (truth.first(), truth.last()) {
         for (p, label) in [(a.person, "start"), (b.person, "end")] {
             let _ = writeln!(
@@ -234,26 +235,21 @@ pub fn svg(
         34.0 + bar_m * scale,
         by - 7.0
     );
-    // Legend.
-    let legend: [(&str, &str, &str); 7] = [
+    // Legend: a strip under the map.
+    let legend: [(&str, &str, &str); 8] = [
         ("line", "#18a558", "person (truth)"),
         ("dash", "#1f5fd6", "robot"),
-        ("dot", "#e0301e", "estimate (both sensors)"),
-        ("dot", "#ff9f9f", "estimate (LiDAR only)"),
+        ("dot", "#e0301e", "estimate, both sensors"),
+        ("dot", "#ff9f9f", "estimate, LiDAR only"),
+        ("sign", "#ff8c00", "reflective sign"),
         ("box", "#f4dc7a", "Entrance (lit)"),
         ("box", "#8a94a6", "Roundel (dark)"),
         ("box", "#c9a66b", "Cave retreat (low light)"),
     ];
-    let lx = W - 230.0;
-    let ly = top + 10.0;
-    let _ = writeln!(
-        s,
-        r##"<rect x="{:.1}" y="{ly:.1}" width="200" height="{}" fill="white" fill-opacity="0.9" stroke="#555"/>"##,
-        lx - 10.0,
-        legend.len() as f64 * 20.0 + 28.0
-    );
+    let ly = top + map_h + 18.0;
     for (i, (kind, color, label)) in legend.iter().enumerate() {
-        let y = ly + 18.0 + i as f64 * 20.0;
+        let lx = 20.0 + (i % 4) as f64 * 240.0;
+        let y = ly + (i / 4) as f64 * 20.0;
         let mark = match *kind {
             "line" => format!(
                 r#"<line x1="{lx}" y1="{y}" x2="{}" y2="{y}" stroke="{color}" stroke-width="3"/>"#,
@@ -267,6 +263,11 @@ pub fn svg(
                 r#"<circle cx="{}" cy="{y}" r="4" fill="{color}"/>"#,
                 lx + 11.0
             ),
+            "sign" => format!(
+                r#"<rect x="{}" y="{}" width="8" height="8" fill="{color}" stroke="black" stroke-width="0.6"/>"#,
+                lx + 7.0,
+                y - 4.0
+            ),
             _ => format!(
                 r#"<rect x="{lx}" y="{}" width="22" height="12" fill="{color}"/>"#,
                 y - 6.0
@@ -279,20 +280,12 @@ pub fn svg(
             y + 4.0
         );
     }
-    let _ = writeln!(
-        s,
-        r##"<rect x="{:.1}" y="{:.1}" width="7" height="7" fill="#ff8c00"/><text x="{}" y="{:.1}" font-size="12">reflective sign</text>"##,
-        lx + 7.5,
-        ly + 18.0 + legend.len() as f64 * 20.0 - 3.5,
-        lx + 30.0,
-        ly + 18.0 + legend.len() as f64 * 20.0 + 4.0
-    );
-    distance_plot(&mut s, truth, markers, plot_top);
+    distance_plot(&mut s, truth, markers, plot_top, follow_m);
     s.push_str("</svg>\n");
     s
 }
 
-fn distance_plot(s: &mut String, truth: &[TruthSample], markers: &[Marker], top: f64) {
+fn distance_plot(s: &mut String, truth: &[TruthSample], markers: &[Marker], top: f64, follow: f64) {
     let left = 70.0;
     let width = W - left - 30.0;
     let t_end = truth.last().map_or(1.0, |x| x.t).max(1.0);
@@ -386,6 +379,17 @@ fn distance_plot(s: &mut String, truth: &[TruthSample], markers: &[Marker], top:
         left + width - 4.0,
         py(1.5) + 14.0
     );
+    if (follow - 1.5).abs() > 1e-6 {
+        let _ = writeln!(
+            s,
+            r##"<line x1="{left}" y1="{:.1}" x2="{:.1}" y2="{:.1}" stroke="#555" stroke-width="1" stroke-dasharray="2 3"/><text x="{:.1}" y="{:.1}" font-size="11" fill="#555" text-anchor="end">following distance {follow:.1} m</text>"##,
+            py(follow),
+            left + width,
+            py(follow),
+            left + width - 4.0,
+            py(follow) - 5.0
+        );
+    }
     let step = (truth.len() / 3000).max(1);
     let mut pts = String::new();
     for x in truth.iter().step_by(step) {
@@ -424,16 +428,18 @@ mod tests {
             .collect();
         let p = MetricParams {
             standoff: 1.5,
+            follow: 1.5,
             reverse_speed: 0.7,
             warmup_s: 0.0,
         };
         let m = compute("unit <test>", 3, &truth, &[], &p);
-        let svg = svg(&mine, &truth, &[], &m, &[], false);
+        let svg = svg(&mine, &truth, &[], &m, &[], false, 2.0);
         assert!(svg.starts_with("<svg"));
         assert!(svg.trim_end().ends_with("</svg>"));
         assert!(svg.contains("unit &lt;test&gt;"));
         assert!(svg.contains("#18a558") && svg.contains("#1f5fd6"));
         assert!(svg.contains("standoff 1.5 m"));
         assert_eq!(svg.matches("<polyline").count(), 3 + 3);
+        assert!(svg.contains("following distance 2.0 m"));
     }
 }

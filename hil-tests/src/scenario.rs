@@ -135,12 +135,13 @@ impl Scenario {
 }
 
 /// The LiDAR mode the scenarios use: an OS0-32 in 512x10 with Ouster's azimuth window
-/// set to the forward half (the camera looks forward; points behind are zero, as the
-/// sensor reports them with a window set). This keeps the logs and CI small; the
-/// sensor model supports every OS0 mode.
+/// set to the forward 120° (the camera sees the forward 90°; points outside the
+/// window are zero, as the sensor reports them with a window set). This keeps the logs
+/// (about 1.5 MB per simulated second) and CI small; the sensor model supports every
+/// OS0 mode.
 pub fn ci_lidar() -> LidarConfig {
     let mut c = LidarConfig::os0(32, 512, 10.0);
-    c.azimuth_window_deg = Some((270.0, 90.0));
+    c.azimuth_window_deg = Some((300.0, 60.0));
     c
 }
 
