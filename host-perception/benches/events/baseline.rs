@@ -3,7 +3,13 @@
 //! into a growing `Vec` and recomputes the time per event, and a detector that keeps its
 //! per-pixel state in a `HashMap`, collects the window's pixels in a `HashSet` and
 //! clusters them with a breadth-first search over `HashMap` lookups.
-#![allow(clippy::unwrap_used, clippy::collapsible_if, clippy::collapsible_match, dead_code, missing_docs)]
+#![allow(
+    clippy::unwrap_used,
+    clippy::collapsible_if,
+    clippy::collapsible_match,
+    dead_code,
+    missing_docs
+)]
 
 use std::collections::{HashMap, HashSet, VecDeque};
 

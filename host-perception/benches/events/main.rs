@@ -12,13 +12,17 @@ use std::time::Duration;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use subtrack_perception::events::detector::{Detector, DetectorConfig};
-use subtrack_perception::events::synth::{Edge, Marker, Scene, Source};
+use subtrack_perception::events::synth::{Edge, Marker, RowEdge, Scene, Source};
 use subtrack_perception::events::{Event, Geometry, evt3, header};
 
 const G: Geometry = Geometry::IMX636;
 
-/// Reflectors (two robots, 10 and 20 Hz), a moving edge, 20 Mev/s of uniform background.
-fn synthetic(ms: u64) -> (Vec<Event>, Vec<u8>) {
+/// Six reflectors of two robots (10 and 20 Hz, 17x41 px each) and a background of
+/// about 20 Mev/s: `uniform` is that much uniform noise (the worst case: no two events
+/// share a row and a time, and every event hits a random pixel), `scene` is motion
+/// (horizontal edges over textured ground read out row by row, a vertical edge) plus
+/// 1 Mev/s of noise.
+fn synthetic(background: &str, ms: u64) -> (Vec<Event>, Vec<u8>) {
     let mut sc = Scene::new(G, 1);
     for i in 0..6 {
         let mut m = Marker::new(
@@ -30,15 +34,30 @@ fn synthetic(ms: u64) -> (Vec<Event>, Vec<u8>) {
         m.half_h = 20.0;
         sc = sc.with(Source::Marker(m));
     }
-    sc = sc.with(Source::Edge(Edge {
-        x0: 0.0,
-        speed_px_s: 2000.0,
-        y0: 0,
-        y1: 720,
-        events_per_px: 2,
-        jitter_us: 50.0,
-    }));
-    sc = sc.with(Source::Noise(20e6));
+    if background == "uniform" {
+        sc = sc.with(Source::Noise(20e6));
+    } else {
+        for k in 0..4 {
+            sc = sc.with(Source::RowEdge(RowEdge {
+                y0: 180.0 * f64::from(k),
+                speed_px_s: 3000.0 + 300.0 * f64::from(k),
+                x0: 0,
+                x1: 1280,
+                fill: 0.5,
+                events_per_px: 2,
+                jitter_us: 20.0,
+            }));
+        }
+        sc = sc.with(Source::Edge(Edge {
+            x0: 0.0,
+            speed_px_s: 2000.0,
+            y0: 0,
+            y1: 720,
+            events_per_px: 2,
+            jitter_us: 50.0,
+        }));
+        sc = sc.with(Source::Noise(1e6));
+    }
     let mut ev = Vec::new();
     sc.generate(0, ms * 1000, &mut ev);
     let bytes = evt3::encode(&ev).unwrap();
@@ -83,16 +102,21 @@ fn detect_baseline(bytes: &[u8]) -> usize {
 }
 
 fn benches<M: criterion::measurement::Measurement>(c: &mut Criterion<M>) {
-    let mut inputs = vec![("synthetic", synthetic(300))];
+    let mut inputs = vec![
+        ("uniform", synthetic("uniform", 300)),
+        ("scene", synthetic("scene", 300)),
+    ];
     if let Some(r) = real() {
         inputs.push(("evk4_recording", r));
     } else {
         eprintln!("SKIPPED: the real recording (set SUBTRACK_DATA_DIR)");
     }
     for (name, (ev, bytes)) in &inputs {
+        let secs = (ev.last().map_or(0, |e| e.t) - ev.first().map_or(0, |e| e.t)) as f64 * 1e-6;
         eprintln!(
-            "{name}: {} events, {} bytes ({:.2} bytes/event)",
+            "{name}: {} events over {secs:.2} s ({:.1} Mev/s), {} bytes ({:.2} bytes/event)",
             ev.len(),
+            ev.len() as f64 / secs.max(1e-9) / 1e6,
             bytes.len(),
             bytes.len() as f64 / ev.len() as f64
         );

@@ -22,6 +22,19 @@ pub fn check(format: Format, data: &[u8]) {
         .decode(&body[..cut], &mut b)
         .and_then(|()| split.decode(&body[cut..], &mut b))
         .and_then(|()| split.finish());
+    // Two bytes at a time: the word-by-word exact path only (no block is ever whole).
+    let mut pairs = AnyDecoder::new(format, g, 0);
+    let mut c = EventBuffer::default();
+    let mut rc = Ok(());
+    for p in body.chunks(2) {
+        rc = pairs.decode(p, &mut c);
+        if rc.is_err() {
+            break;
+        }
+    }
+    let rc = rc.and_then(|()| pairs.finish());
+    assert_eq!(ra, rc, "fast and exact paths disagree");
+    assert_eq!(a, c, "fast and exact paths disagree");
     for e in a.events.iter().chain(&b.events) {
         assert!(e.x < g.width && e.y < g.height, "{e:?} outside {g:?}");
     }

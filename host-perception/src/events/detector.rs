@@ -255,6 +255,11 @@ impl<F: FnMut(&Window<'_>)> DetectorSink<'_, F> {
 
 impl<F: FnMut(&Window<'_>)> EventSink for DetectorSink<'_, F> {
     #[inline(always)]
+    fn events(&mut self, es: &[Event]) {
+        self.flush();
+        self.det.push_slice(es, &mut self.on_window);
+    }
+    #[inline(always)]
     fn event(&mut self, e: Event) {
         if let Some(slot) = self.batch.get_mut(self.len) {
             *slot = e;

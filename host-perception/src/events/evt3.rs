@@ -29,8 +29,16 @@ use super::{
     DecodeError, DecodeErrorKind, DecodeStats, Event, EventSink, Format, Geometry, Trigger,
 };
 
+/// Words per block of the fast path.
+pub const BLOCK: usize = 32;
+/// Event buffer of one block: a power of two above 12 events per word.
+const BUF: usize = 512;
+const _: () = assert!(BLOCK * 12 <= BUF && BUF.is_power_of_two());
+
 /// A `TIME_HIGH` this many steps below the previous one is a wrap of the time base.
 pub const WRAP_THRESHOLD: u32 = 2048;
+// The fast path's wrap test `th + WRAP_THRESHOLD <= last` is the exact path's
+// `th < last && last - th >= WRAP_THRESHOLD`.
 /// Microseconds in one period of the 24-bit time base.
 pub const TIME_PERIOD_US: u64 = 1 << 24;
 
@@ -145,6 +153,7 @@ impl Decoder {
             };
             self.carry = None;
             self.pos -= 1;
+            self.stats.bytes -= 1;
             self.run(&[lo, hi], sink)?;
             bytes = rest;
         }
@@ -170,9 +179,126 @@ impl Decoder {
         }
     }
 
-    /// Decodes whole words (`words.len()` is even).
+    /// Decodes whole words (`words.len()` is even): blocks of [`BLOCK`] words through the
+    /// fast path, any block it declines (a fault, a trigger, no time yet) and the tail
+    /// through the exact word-by-word path.
     #[inline(always)]
     fn run<S: EventSink>(&mut self, words: &[u8], sink: &mut S) -> Result<(), DecodeError> {
+        let mut buf = [Event::default(); BUF];
+        let mut blocks = words.chunks_exact(2 * BLOCK);
+        for blk in &mut blocks {
+            match self.fast_block(blk, &mut buf) {
+                Some(n) => sink.events(&buf[..n]),
+                None => self.run_exact(blk, sink)?,
+            }
+        }
+        self.run_exact(blocks.remainder(), sink)
+    }
+
+    /// The fast path over one block of [`BLOCK`] words: the common words (`ADDR_Y`,
+    /// `ADDR_X`, `TIME_LOW`, `TIME_HIGH`, `VECT_BASE_X`, `OTHERS`, `CONTINUED`) are
+    /// decoded without branches (selects, and an event written at every word but kept
+    /// only for `ADDR_X`), vectors with a loop over their set bits. Events go to `buf`.
+    /// Returns `None`, having changed nothing, if the block holds anything else (a fault,
+    /// a trigger, an unknown word) or no time is known yet: the exact path then takes it.
+    #[inline(always)]
+    fn fast_block(&mut self, blk: &[u8], buf: &mut [Event; BUF]) -> Option<usize> {
+        const KNOWN: u32 = 0xC1FD; // types 0, 2..=8, 0xE, 0xF
+        if !self.regs.have_time {
+            return None;
+        }
+        let width = u32::from(self.geometry.width);
+        let height = u32::from(self.geometry.height);
+        let mut r = self.regs;
+        let (mut n, mut bad, mut others, mut continued, mut wraps) =
+            (0usize, false, 0u64, 0u64, 0u64);
+        for c in blk.chunks_exact(2) {
+            let w = u32::from(u16::from_le_bytes([c[0], c[1]]));
+            let ty = w >> 12;
+            let v11 = w & 0x7FF;
+            let bit11 = ((w >> 11) & 1) as u8;
+            bad |= (KNOWN >> ty) & 1 == 0;
+            // ADDR_X: the candidate event is always written, and kept only for ADDR_X.
+            let is_x = ty == u32::from(word::ADDR_X);
+            buf[n & (BUF - 1)] = Event {
+                t: r.t,
+                x: v11 as u16,
+                y: r.y,
+                p: bit11,
+            };
+            n += usize::from(is_x);
+            bad |= is_x & (v11 >= width);
+            // ADDR_Y.
+            let is_y = ty == u32::from(word::ADDR_Y);
+            bad |= is_y & (v11 >= height);
+            r.y = if is_y { v11 as u16 } else { r.y };
+            // TIME_LOW.
+            let is_tl = ty == u32::from(word::TIME_LOW);
+            r.t = if is_tl {
+                r.t_high | u64::from(w & 0xFFF)
+            } else {
+                r.t
+            };
+            // TIME_HIGH, with the wrap test.
+            let is_th = ty == u32::from(word::TIME_HIGH);
+            let th = w & 0xFFF;
+            let wrap = is_th & (th + WRAP_THRESHOLD <= r.time_high);
+            r.epoch += u64::from(wrap) << 24;
+            wraps += u64::from(wrap);
+            r.time_high = if is_th { th } else { r.time_high };
+            let t_high = r.epoch | (u64::from(th) << 12);
+            r.t_high = if is_th { t_high } else { r.t_high };
+            r.t = if is_th { t_high } else { r.t };
+            // VECT_BASE_X.
+            let is_vb = ty == u32::from(word::VECT_BASE_X);
+            r.base_x = if is_vb { v11 } else { r.base_x };
+            r.vect_p = if is_vb { bit11 } else { r.vect_p };
+            // OTHERS and CONTINUED: counted.
+            others += u64::from(ty == u32::from(word::OTHERS));
+            continued += u64::from(
+                ty == u32::from(word::CONTINUED_4) || ty == u32::from(word::CONTINUED_12),
+            );
+            // Vectors.
+            if ty == u32::from(word::VECT_12) || ty == u32::from(word::VECT_8) {
+                let (mask, step) = if ty == u32::from(word::VECT_12) {
+                    (w & 0xFFF, 12)
+                } else {
+                    (w & 0xFF, 8)
+                };
+                if mask != 0 {
+                    bad |= u64::from(r.base_x) + 31 - u64::from(mask.leading_zeros())
+                        >= u64::from(width);
+                    let mut m = mask;
+                    while m != 0 {
+                        buf[n & (BUF - 1)] = Event {
+                            t: r.t,
+                            x: (r.base_x + m.trailing_zeros()) as u16,
+                            y: r.y,
+                            p: r.vect_p,
+                        };
+                        n += 1;
+                        m &= m - 1;
+                    }
+                }
+                r.base_x = r.base_x.saturating_add(step);
+            }
+        }
+        if bad {
+            return None;
+        }
+        self.regs = r;
+        let s = &mut self.stats;
+        s.events += n as u64;
+        s.others += others;
+        s.continued += continued;
+        s.time_wraps += wraps;
+        s.bytes += blk.len() as u64;
+        self.pos += blk.len() as u64;
+        Some(n)
+    }
+
+    /// Decodes whole words one by one, exactly, with precise fault offsets.
+    fn run_exact<S: EventSink>(&mut self, words: &[u8], sink: &mut S) -> Result<(), DecodeError> {
         let width = u32::from(self.geometry.width);
         let height = self.geometry.height;
         let mut r = self.regs;
@@ -656,6 +782,57 @@ mod tests {
             d.decode(&b[cut..], &mut buf).unwrap();
             d.finish().unwrap();
             assert_eq!(buf, whole);
+        }
+    }
+
+    /// Byte-by-byte feeding never fills a block, so it runs the exact path only: the
+    /// fast path must agree with it on every stream, faults included.
+    #[test]
+    fn fast_path_agrees_with_the_exact_path() {
+        let mut rng = crate::events::synth::Rng::new(5);
+        for case in 0..400 {
+            let n = 16 + rng.below(400) as usize;
+            let ws: Vec<u16> = (0..n)
+                .map(|i| {
+                    if i == 0 {
+                        return 0x8000 | rng.below(0x1000) as u16;
+                    }
+                    let r = rng.below(1000);
+                    let ty: u16 = match r {
+                        0..300 => 0x2,
+                        300..500 => 0x0,
+                        500..650 => 0x6,
+                        650..700 => 0x8,
+                        700..760 => 0x3,
+                        760..860 => 0x4,
+                        860..900 => 0x5,
+                        900..940 => 0xE,
+                        940..980 => [0x7, 0xF][rng.below(2) as usize],
+                        _ => [0x1, 0x9, 0xA, 0xB, 0xC, 0xD][rng.below(6) as usize],
+                    };
+                    let v = rng.below(0x1000) as u16;
+                    let v = if case % 4 == 0 { v } else { v % 600 };
+                    (ty << 12) | v
+                })
+                .collect();
+            let b = words(&ws);
+            let g = Geometry::new(640, 700);
+            let (r1, b1, d1) = decode_all(&b, g);
+            let mut d2 = Decoder::new(g);
+            let mut b2 = EventBuffer::default();
+            let mut r2 = Ok(());
+            for pair in b.chunks(1) {
+                r2 = d2.decode(pair, &mut b2);
+                if r2.is_err() {
+                    break;
+                }
+            }
+            let r2 = r2.and_then(|()| d2.finish());
+            assert_eq!(r1, r2, "case {case}");
+            assert_eq!(b1, b2, "case {case}");
+            if r1.is_ok() {
+                assert_eq!(d1.stats(), d2.stats(), "case {case}");
+            }
         }
     }
 

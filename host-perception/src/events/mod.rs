@@ -126,6 +126,13 @@ impl Format {
 pub trait EventSink {
     /// One CD event, in stream order.
     fn event(&mut self, e: Event);
+    /// Several CD events, in stream order (decoders hand over blocks this way).
+    #[inline(always)]
+    fn events(&mut self, es: &[Event]) {
+        for &e in es {
+            self.event(e);
+        }
+    }
     /// One external trigger; ignored unless overridden.
     fn trigger(&mut self, _t: Trigger) {}
 }
@@ -135,12 +142,20 @@ impl EventSink for Vec<Event> {
     fn event(&mut self, e: Event) {
         self.push(e);
     }
+    #[inline(always)]
+    fn events(&mut self, es: &[Event]) {
+        self.extend_from_slice(es);
+    }
 }
 
 impl<S: EventSink + ?Sized> EventSink for &mut S {
     #[inline(always)]
     fn event(&mut self, e: Event) {
         (**self).event(e);
+    }
+    #[inline(always)]
+    fn events(&mut self, es: &[Event]) {
+        (**self).events(es);
     }
     #[inline(always)]
     fn trigger(&mut self, t: Trigger) {
@@ -161,6 +176,10 @@ impl EventSink for EventBuffer {
     #[inline(always)]
     fn event(&mut self, e: Event) {
         self.events.push(e);
+    }
+    #[inline(always)]
+    fn events(&mut self, es: &[Event]) {
+        self.events.extend_from_slice(es);
     }
     fn trigger(&mut self, t: Trigger) {
         self.triggers.push(t);

@@ -181,6 +181,27 @@ pub struct Edge {
     pub jitter_us: f64,
 }
 
+/// A horizontal edge (the top of a rock, a pipe) moving vertically across textured
+/// ground: when it crosses a row, a fraction of that row's pixels fire, read out
+/// together with one timestamp, as a row-scanning sensor does.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RowEdge {
+    /// Row at time 0.
+    pub y0: f64,
+    /// Speed in rows per second (sign: direction); wraps at the top and bottom.
+    pub speed_px_s: f64,
+    /// First column covered.
+    pub x0: u16,
+    /// Last column covered (exclusive).
+    pub x1: u16,
+    /// Fraction of the row's pixels that fire (texture).
+    pub fill: f64,
+    /// Events per pixel crossed.
+    pub events_per_px: u32,
+    /// Timing jitter of each row's readout (us).
+    pub jitter_us: f64,
+}
+
 /// A pixel that fires on its own at random times.
 #[derive(Debug, Clone, PartialEq)]
 pub struct HotPixel {
@@ -201,6 +222,8 @@ pub enum Source {
     Lamp(Lamp),
     /// A moving edge.
     Edge(Edge),
+    /// A horizontal edge moving vertically, read out row by row.
+    RowEdge(RowEdge),
     /// A hot pixel.
     HotPixel(HotPixel),
     /// Uniform background noise over the whole sensor (events per second).
@@ -365,6 +388,36 @@ impl Scene {
                                 for i in 0..ed.events_per_px {
                                     let t = tc + ed.jitter_us * r.normal() + f64::from(i) * 20.0;
                                     if t >= s as f64 && t < e as f64 {
+                                        slice.push(Event {
+                                            t: t as u64,
+                                            x,
+                                            y,
+                                            p: u8::from(ed.speed_px_s > 0.0),
+                                        });
+                                    }
+                                }
+                            }
+                            c += 1.0;
+                        }
+                    }
+                    Source::RowEdge(ed) => {
+                        let hgt = f64::from(g.height);
+                        let pos = |t: u64| ed.y0 + ed.speed_px_s * t as f64 * 1e-6;
+                        let (a, b) = (pos(s), pos(e));
+                        let (lo, hi) = if a <= b { (a, b) } else { (b, a) };
+                        let mut c = lo.ceil();
+                        while c < hi {
+                            let tc = (c - ed.y0) / ed.speed_px_s * 1e6;
+                            let y = c.rem_euclid(hgt) as u16;
+                            let mut r = Rng::keyed(self.seed, &[si as u64, 4, c.to_bits()]);
+                            let t0 = tc + ed.jitter_us * r.normal();
+                            for i in 0..ed.events_per_px {
+                                let t = t0 + f64::from(i) * 20.0;
+                                if t < s as f64 || t >= e as f64 {
+                                    continue;
+                                }
+                                for x in ed.x0..ed.x1.min(g.width) {
+                                    if r.unit() < ed.fill {
                                         slice.push(Event {
                                             t: t as u64,
                                             x,
