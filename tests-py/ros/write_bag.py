@@ -97,10 +97,10 @@ def band_pixels():
     """Pixels of the bands and the sweep fraction at which each is lit."""
     out = []
     for lo, hi in BANDS:
-        for i in range(0, 91):
-            yw = PERSON[1] - BAND_W / 2 + BAND_W * i / 90
-            for j in range(0, 26):
-                zw = lo + (hi - lo) * j / 25
+        for i in range(0, 181):
+            yw = PERSON[1] - BAND_W / 2 + BAND_W * i / 180
+            for j in range(0, 51):
+                zw = lo + (hi - lo) * j / 50
                 xl, yl, zl = lidar_point(PERSON[0], yw, zw)
                 xc, yc, zc = xl - CAM_IN_LIDAR[0], yl - CAM_IN_LIDAR[1], zl - CAM_IN_LIDAR[2]
                 u, v = CX - FX * yc / xc, CY - FX * zc / xc

@@ -569,7 +569,7 @@ impl<E: EventSource, C: Controller> FusionNode<E, C> {
     }
 
     /// The candidate the track accepts (nearest its prediction), or with no track the
-    /// one with the most points.
+    /// one nearest the forward axis.
     fn pick<'t>(&self, candidates: &'t [Target]) -> Option<&'t Target> {
         if candidates.is_empty() {
             return None;
@@ -578,12 +578,17 @@ impl<E: EventSource, C: Controller> FusionNode<E, C> {
             let worlds: Vec<Point3> = candidates.iter().map(|c| c.world).collect();
             return self.track.select(&worlds).and_then(|i| candidates.get(i));
         }
-        candidates.iter().max_by_key(|c| {
-            (
-                c.lidar.points,
-                std::cmp::Reverse(c.clusters.first().copied()),
-            )
-        })
+        // No track yet: the person to follow is the pair nearest the forward axis (a sign
+        // on a wall blinks and reflects too, but off to the side).
+        let off_axis = |c: &Target| {
+            self.params
+                .rig
+                .lidar_bearing(&c.lidar)
+                .map_or(f32::INFINITY, f32::abs)
+        };
+        candidates
+            .iter()
+            .min_by(|a, b| off_axis(a).total_cmp(&off_axis(b)))
     }
 
     /// The camera-only bearing: the cluster nearest the track's bearing, or the one

@@ -119,7 +119,7 @@ pub struct FieldAccess {
     pub offset: usize,
     /// Storage type.
     pub scalar: Scalar,
-    big: bool,
+    pub(crate) big: bool,
 }
 
 impl FieldAccess {

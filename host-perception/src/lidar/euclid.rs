@@ -3,9 +3,11 @@
 //! needs no cluster count, so one vest is one cluster however many bands it has.
 //!
 //! Points are binned into a grid of `radius`-sized cells (sorted keys, no hashing, so
-//! the result is deterministic); each point is compared only with the points of its
-//! 27 neighbouring cells, and groups are joined with a union–find. Cost
-//! `O(N log N + N·k)` for `k` points per neighbourhood.
+//! the result is deterministic); each occupied cell looks up its 26 neighbours once
+//! (binary search over the occupied cells), each pair of points in neighbouring cells
+//! is compared once, and groups are joined with a union–find. Cost
+//! `O(N log N + C·27·log C + N·k)` for `C` occupied cells and `k` points per
+//! neighbourhood.
 
 use super::Cluster;
 use super::filter::KeptPoint;
@@ -33,6 +35,7 @@ impl Default for EuclidParams {
 #[derive(Debug, Clone, Default)]
 pub struct Euclid {
     keyed: Vec<(u64, u32)>,
+    cells: Vec<(u64, [i64; 3], u32, u32)>,
     parent: Vec<u32>,
     label: Vec<u32>,
     roots: Vec<u32>,
@@ -80,28 +83,47 @@ impl Euclid {
         self.keyed.sort_unstable();
         self.parent.clear();
         self.parent.extend(0..n as u32);
+        // Occupied cells: key, coordinates and the range of their points in `keyed`.
+        self.cells.clear();
+        let mut i = 0;
+        while i < n {
+            let key = self.keyed[i].0;
+            let mut j = i + 1;
+            while j < n && self.keyed[j].0 == key {
+                j += 1;
+            }
+            let c = cell(points[self.keyed[i].1 as usize].p);
+            self.cells.push((key, c, i as u32, j as u32));
+            i = j;
+        }
         let r2 = params.radius * params.radius;
-        for &(_, i) in &self.keyed {
-            let pi = points[i as usize].p;
-            let c = cell(pi);
+        for a in 0..self.cells.len() {
+            let (_, ca, a0, a1) = self.cells[a];
             for dx in -1..=1 {
                 for dy in -1..=1 {
                     for dz in -1..=1 {
-                        let key = cell_key([c[0] + dx, c[1] + dy, c[2] + dz]);
-                        let start = self.keyed.partition_point(|&(k, _)| k < key);
-                        for &(k, j) in &self.keyed[start..] {
-                            if k != key {
-                                break;
-                            }
-                            // Each pair once: link only to lower indices.
-                            if j >= i {
-                                continue;
-                            }
-                            if dist2(pi, points[j as usize].p) <= r2 {
-                                let (a, b) = (find(&mut self.parent, i), find(&mut self.parent, j));
-                                if a != b {
-                                    let (lo, hi) = if a < b { (a, b) } else { (b, a) };
-                                    self.parent[hi as usize] = lo;
+                        let key = cell_key([ca[0] + dx, ca[1] + dy, ca[2] + dz]);
+                        let Ok(b) = self.cells.binary_search_by_key(&key, |c| c.0) else {
+                            continue;
+                        };
+                        // Each pair of cells once (and each pair of points in a cell once).
+                        if b < a {
+                            continue;
+                        }
+                        let (_, _, b0, b1) = self.cells[b];
+                        for pa in a0..a1 {
+                            let i = self.keyed[pa as usize].1;
+                            let pi = points[i as usize].p;
+                            let from = if a == b { pa + 1 } else { b0 };
+                            for pb in from..b1 {
+                                let j = self.keyed[pb as usize].1;
+                                if dist2(pi, points[j as usize].p) <= r2 {
+                                    let (x, y) =
+                                        (find(&mut self.parent, i), find(&mut self.parent, j));
+                                    if x != y {
+                                        let (lo, hi) = if x < y { (x, y) } else { (y, x) };
+                                        self.parent[hi as usize] = lo;
+                                    }
                                 }
                             }
                         }

@@ -1,7 +1,7 @@
 //! The reflectivity (or intensity) filter: keeps the points bright enough to be a
 //! retro-reflector and drops, counting each reason, the ones that cannot be used.
 
-use super::cloud::CloudLayout;
+use super::cloud::{CloudLayout, Scalar};
 
 /// Which field the filter thresholds.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -154,10 +154,41 @@ pub fn filter(
             }
         }
     };
-    // The common case reads the value first and touches x, y, z only for bright points.
+    // The hot pass reads the value first and touches x, y, z only for bright points;
+    // the common value layouts get a loop of their own (no per-point type dispatch).
+    let (off, big) = (layout.value.offset, layout.value.big);
+    match (layout.value.scalar, big) {
+        (Scalar::U16, false) => pass(layout, data, params, threshold, &mut stats, out, |b| {
+            b.get(off..off + 2)
+                .map_or(0.0, |s| f32::from(u16::from_le_bytes([s[0], s[1]])))
+        }),
+        (Scalar::F32, false) => pass(layout, data, params, threshold, &mut stats, out, |b| {
+            b.get(off..off + 4)
+                .map_or(0.0, |s| f32::from_le_bytes([s[0], s[1], s[2], s[3]]))
+        }),
+        _ => {
+            let v = layout.value;
+            pass(layout, data, params, threshold, &mut stats, out, |b| {
+                v.read(b)
+            })
+        }
+    }
+    (stats, threshold)
+}
+
+#[inline(always)]
+fn pass(
+    layout: &CloudLayout,
+    data: &[u8],
+    params: &FilterParams,
+    threshold: f32,
+    stats: &mut FilterStats,
+    out: &mut Vec<KeptPoint>,
+    value: impl Fn(&[u8]) -> f32,
+) {
     layout.for_each_point(data, |_, _, b| {
-        let v = layout.value.read(b);
-        if v < threshold {
+        // NaN values are not below the threshold: they reach `classify` and are counted.
+        if value(b) < threshold {
             stats.below_threshold += 1;
             return;
         }
@@ -165,11 +196,10 @@ pub fn filter(
             Verdict::NonFinite => stats.non_finite += 1,
             Verdict::Zero => stats.zero_range += 1,
             Verdict::OutOfRange => stats.out_of_range += 1,
-            Verdict::Ok(p, value) => {
+            Verdict::Ok(p, v) => {
                 stats.kept += 1;
-                out.push(KeptPoint { p, value });
+                out.push(KeptPoint { p, value: v });
             }
         }
     });
-    (stats, threshold)
 }

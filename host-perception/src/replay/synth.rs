@@ -51,6 +51,21 @@ pub struct SceneParams {
     pub cloud_delay_us: u64,
     /// Topics written.
     pub topics: [String; 3],
+    /// Retro-reflective signs on the walls (world frame).
+    pub signs: Vec<Sign>,
+}
+
+/// A retro-reflective sign: a vertical rectangle in the world.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sign {
+    /// Centre on the floor plane (x, y), m.
+    pub centre: [f64; 2],
+    /// Unit normal (horizontal), towards where it is seen from.
+    pub normal: [f64; 2],
+    /// Width, m.
+    pub width: f64,
+    /// Lower and upper edge heights, m.
+    pub z: (f64, f64),
 }
 
 impl Default for SceneParams {
@@ -74,6 +89,21 @@ impl Default for SceneParams {
                 "/event_camera/events".into(),
                 "/ouster/points".into(),
                 "/odom".into(),
+            ],
+            // One ahead-left (in the camera's view) and one to the right (outside it).
+            signs: vec![
+                Sign {
+                    centre: [8.5, 2.6],
+                    normal: [-1.0, 0.0],
+                    width: 0.45,
+                    z: (1.7, 2.0),
+                },
+                Sign {
+                    centre: [0.8, -2.6],
+                    normal: [0.0, 1.0],
+                    width: 0.45,
+                    z: (1.4, 1.7),
+                },
             ],
         }
     }
@@ -175,23 +205,16 @@ fn rects(p: &SceneParams, rig: &SensorRig, t: f64) -> Vec<Rect> {
         refl: 25,
         band: false,
     });
-    // A sign ahead-left (in the camera's view) and one to the right (outside it).
-    out.push(Rect {
-        centre: [8.5, 2.6, 0.0],
-        normal: [-1.0, 0.0],
-        width: 0.45,
-        z: (1.7, 2.0),
-        refl: 240,
-        band: false,
-    });
-    out.push(Rect {
-        centre: [0.8, -2.6, 0.0],
-        normal: [0.0, 1.0],
-        width: 0.45,
-        z: (1.4, 1.7),
-        refl: 240,
-        band: false,
-    });
+    for sign in &p.signs {
+        out.push(Rect {
+            centre: [sign.centre[0], sign.centre[1], 0.0],
+            normal: sign.normal,
+            width: sign.width,
+            z: sign.z,
+            refl: 240,
+            band: false,
+        });
+    }
     out
 }
 
@@ -376,8 +399,12 @@ pub fn write_scene<W: Write + Seek>(
         for r in rects(p, rig, tm).iter().filter(|r| r.refl > 100) {
             let tan = [-r.normal[1], r.normal[0]];
             let mut seen = std::collections::BTreeSet::new();
-            let steps_u = (r.width / 0.004).ceil() as i32;
-            let steps_z = ((r.z.1 - r.z.0) / 0.004).ceil() as i32;
+            // Sample finer than a pixel's footprint, so no pixel of the reflector is missed.
+            let (o, _) = lidar_at(p, rig, tm);
+            let range = ((r.centre[0] - o[0]).powi(2) + (r.centre[1] - o[1]).powi(2)).sqrt();
+            let step = (0.4 * range / f64::from(rig.intrinsics.fx)).min(0.004);
+            let steps_u = (r.width / step).ceil() as i32;
+            let steps_z = ((r.z.1 - r.z.0) / step).ceil() as i32;
             for i in 0..=steps_u {
                 let u = -r.width / 2.0 + r.width * f64::from(i) / f64::from(steps_u);
                 for j in 0..=steps_z {
