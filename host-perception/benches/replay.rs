@@ -1,12 +1,14 @@
 //! Replay speed as a multiple of real time: the 2 s synthetic recording (OS0-128 at
 //! 512 columns, EVT 3.0 packets, odometry) through the whole pipeline into an
-//! in-memory output MCAP. Real-time factor = 2 s / the measured time per replay.
+//! in-memory output MCAP, with the NMPC as the controller (the `subtrack replay`
+//! pipeline). Real-time factor = 2 s / the measured time per replay.
 #![allow(missing_docs, clippy::unwrap_used, clippy::expect_used)]
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
 use std::io::Cursor;
-use subtrack_perception::fusion::{PacketDetector, Pursuit, default_rig};
+use subtrack_core::nmpc::NmpcParams;
+use subtrack_perception::fusion::{NmpcController, PacketDetector, default_rig};
 use subtrack_perception::replay::synth::{SceneParams, write_scene};
 use subtrack_perception::replay::{ReplayConfig, replay_with};
 
@@ -32,7 +34,7 @@ fn bench(c: &mut Criterion) {
                 Cursor::new(Vec::new()),
                 &cfg,
                 PacketDetector::default(),
-                Pursuit::default(),
+                NmpcController::new(NmpcParams::default()).unwrap(),
             )
             .unwrap();
             black_box((s.fused, out.into_inner().len()))

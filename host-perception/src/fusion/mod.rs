@@ -224,6 +224,22 @@ struct PendingScan {
     kept: Vec<KeptPoint>,
 }
 
+/// Time spent per stage of the node. Diagnostics only: measured with the monotonic
+/// clock around each stage, never read by the algorithms, so outputs do not depend on it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct StageTimes {
+    /// Event decoding and detection.
+    pub events: std::time::Duration,
+    /// Point-cloud layout check and reflectivity filter.
+    pub lidar_filter: std::time::Duration,
+    /// Clustering of the kept points.
+    pub lidar_cluster: std::time::Duration,
+    /// Bearings, pairing, grouping, track and reference.
+    pub fuse: std::time::Duration,
+    /// The controller.
+    pub control: std::time::Duration,
+}
+
 /// Counters of what the node did, for the replay summary.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct NodeStats {
@@ -259,6 +275,7 @@ pub struct FusionNode<E, C> {
     last_scan_us: Option<TimeUs>,
     last_cycle_us: Option<TimeUs>,
     stats: NodeStats,
+    times: StageTimes,
     spare: Vec<Vec<KeptPoint>>,
 }
 
@@ -296,6 +313,7 @@ impl<E: EventSource, C: Controller> FusionNode<E, C> {
             last_scan_us: None,
             last_cycle_us: None,
             stats: NodeStats::default(),
+            times: StageTimes::default(),
             spare: Vec::new(),
         })
     }
@@ -308,6 +326,11 @@ impl<E: EventSource, C: Controller> FusionNode<E, C> {
     /// What the node has done so far.
     pub fn stats(&self) -> NodeStats {
         self.stats
+    }
+
+    /// Time spent per stage so far.
+    pub fn times(&self) -> StageTimes {
+        self.times
     }
 
     /// The event source (for its own statistics).
@@ -329,7 +352,9 @@ impl<E: EventSource, C: Controller> FusionNode<E, C> {
             }
             Input::Events(t, packet) => {
                 self.new_windows.clear();
+                let t0 = std::time::Instant::now();
                 let r = self.events.push_packet(t, packet, &mut self.new_windows);
+                self.times.events += t0.elapsed();
                 self.take_windows();
                 r.map_err(|message| FusionError::Events {
                     t_us: t,
@@ -343,9 +368,10 @@ impl<E: EventSource, C: Controller> FusionNode<E, C> {
                     return Ok(());
                 }
                 let mut kept = self.spare.pop().unwrap_or_default();
-                let stats = self
-                    .filter(cloud, &mut kept)
-                    .map_err(|source| FusionError::Cloud { t_us: t, source })?;
+                let t0 = std::time::Instant::now();
+                let stats = self.filter(cloud, &mut kept);
+                self.times.lidar_filter += t0.elapsed();
+                let stats = stats.map_err(|source| FusionError::Cloud { t_us: t, source })?;
                 self.last_scan_us = Some(t);
                 self.scans.push_back(PendingScan {
                     t_us: t,
@@ -476,12 +502,15 @@ impl<E: EventSource, C: Controller> FusionNode<E, C> {
         // LiDAR side.
         let (lidar_stats, mut lidar_clusters) = match scan {
             Some(s) => {
+                let t0 = std::time::Instant::now();
                 let clusters = self.detector.cluster(&s.kept, centroids.len());
+                self.times.lidar_cluster += t0.elapsed();
                 (s.stats, clusters.to_vec())
             }
             None => (FilterStats::default(), Vec::new()),
         };
         lidar_clusters.truncate(CAPACITY);
+        let t_fuse = std::time::Instant::now();
         let lidar_world = lidar_clusters
             .iter()
             .map(|c| rig.lidar_to_world(&c.centroid, &pose))
@@ -540,10 +569,11 @@ impl<E: EventSource, C: Controller> FusionNode<E, C> {
             .reference
             .update(&pose, &observation, track.as_ref())
             .map_err(core("reference"))?;
-        let control = self
-            .controller
-            .control(t_us, &pose, &reference)
-            .map_err(core("controller"))?;
+        let t1 = std::time::Instant::now();
+        self.times.fuse += t1.saturating_duration_since(t_fuse);
+        let control = self.controller.control(t_us, &pose, &reference);
+        self.times.control += t1.elapsed();
+        let control = control.map_err(core("controller"))?;
         out.push(CycleOutput {
             t_us,
             pose,

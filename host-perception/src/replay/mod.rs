@@ -122,6 +122,8 @@ pub struct StageTimes {
     pub fusion: Duration,
     /// Writing the output.
     pub write: Duration,
+    /// Inside the fusion node, by stage.
+    pub node: crate::fusion::StageTimes,
 }
 
 /// What a replay did.
@@ -217,6 +219,16 @@ impl std::fmt::Display for Summary {
             ms(self.times.fusion),
             ms(self.times.write),
             ms(self.wall)
+        )?;
+        let n = &self.times.node;
+        writeln!(
+            f,
+            "  fusion: events {:.1} ms, LiDAR filter {:.1} ms, LiDAR clustering {:.1} ms, pairing/track/reference {:.1} ms, controller {:.1} ms",
+            ms(n.events),
+            ms(n.lidar_filter),
+            ms(n.lidar_cluster),
+            ms(n.fuse),
+            ms(n.control)
         )?;
         if let Some((a, b)) = self.log_span_us {
             writeln!(
@@ -498,6 +510,7 @@ pub fn replay_with<R: Read, W: Write + Seek, E: EventSource, C: Controller>(
             summary.missing_topics.push(t.clone());
         }
     }
+    summary.times.node = node.times();
     let ns = node.stats();
     summary.cycles = ns.cycles;
     summary.event_windows = ns.windows;
