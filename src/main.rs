@@ -21,6 +21,20 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Run a short simulated route end to end: writes run.mcap and report.svg, prints metrics.
+    Demo(cmd::demo::Args),
+    /// Run a simulated scenario (the paper's routes, faults); `--list` lists them.
+    Sim(cmd::sim::Args),
+    /// Replay a ROS 2 MCAP log through the whole pipeline; writes a Foxglove-ready MCAP.
+    Replay(cmd::replay::Args),
+    /// Decode Prophesee event streams, or detect blinking reflectors in them.
+    #[command(subcommand)]
+    Events(cmd::events::Command),
+    /// Detect reflector clusters in the point clouds of an MCAP log.
+    #[command(subcommand)]
+    Lidar(cmd::lidar::Command),
+    /// Solve one NMPC problem given as JSON (the tool to tune the controller with).
+    Nmpc(cmd::nmpc::Args),
     /// Check a configuration or print the defaults.
     #[command(subcommand)]
     Config(cmd::config::Command),
@@ -34,6 +48,12 @@ fn main() -> ExitCode {
     let result = RobotConfig::load(cli.config.as_deref())
         .map_err(anyhow::Error::from)
         .and_then(|cfg| match cli.command {
+            Command::Demo(a) => cmd::demo::run(a),
+            Command::Sim(a) => cmd::sim::run(a),
+            Command::Replay(a) => cmd::replay::run(a, &cfg),
+            Command::Events(c) => cmd::events::run(c, &cfg),
+            Command::Lidar(c) => cmd::lidar::run(c, &cfg),
+            Command::Nmpc(a) => cmd::nmpc::run(a),
             Command::Config(c) => cmd::config::run(c, &cfg),
             Command::Mavlink(c) => cmd::mavlink::run(c, &cfg),
         });
