@@ -139,3 +139,44 @@ fn events_lagging_or_leading_by_a_scan_still_fuse() {
         assert_eq!(truth.scans.len(), 10);
     }
 }
+
+#[test]
+fn evt2_packets_and_lz4_or_uncompressed_chunks_replay_alike() {
+    let base = short(SceneParams::default());
+    let (log, _) = scene(base.clone());
+    let (reference, _) = replay(&log);
+    assert_eq!(reference.fused, 8);
+    // EVT 2.0 instead of EVT 3.0: the same events, so the same detections.
+    let (log2, _) = scene(SceneParams { evt2: true, ..base });
+    let (s2, _) = replay(&log2);
+    assert_eq!(
+        (s2.cycles, s2.fused, s2.event_clusters),
+        (reference.cycles, reference.fused, reference.event_clusters)
+    );
+    // The same messages in lz4 chunks, and in no chunks at all, written by the mcap crate.
+    for (name, opts) in [
+        (
+            "lz4",
+            mcap::WriteOptions::new().compression(Some(mcap::Compression::Lz4)),
+        ),
+        (
+            "uncompressed",
+            mcap::WriteOptions::new()
+                .compression(None)
+                .use_chunks(false),
+        ),
+    ] {
+        let mut w = opts.create(Cursor::new(Vec::new())).unwrap();
+        for m in mcap::MessageStream::new(&log).unwrap() {
+            w.write(&m.unwrap()).unwrap();
+        }
+        w.finish().unwrap();
+        let bytes = w.into_inner().into_inner();
+        let (s, _) = replay(&bytes);
+        assert_eq!(
+            (s.cycles, s.fused, s.fault_count),
+            (reference.cycles, reference.fused, 0),
+            "{name}: {s}"
+        );
+    }
+}

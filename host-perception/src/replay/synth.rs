@@ -53,6 +53,8 @@ pub struct SceneParams {
     pub topics: [String; 3],
     /// Retro-reflective signs on the walls (world frame).
     pub signs: Vec<Sign>,
+    /// Write EVT 2.0 packets (`encoding` `evt2`) instead of EVT 3.0.
+    pub evt2: bool,
 }
 
 /// A retro-reflective sign: a vertical rectangle in the world.
@@ -91,6 +93,7 @@ impl Default for SceneParams {
                 "/odom".into(),
             ],
             // One ahead-left (in the camera's view) and one to the right (outside it).
+            evt2: false,
             signs: vec![
                 Sign {
                     centre: [8.5, 2.6],
@@ -463,11 +466,17 @@ pub fn write_scene<W: Write + Seek>(
         let end_cam = cam0 + (k + 1) * p.packet_us;
         let stop = start + events[start..].partition_point(|e| e.t < end_cam);
         let mut bytes = Vec::new();
-        for &e in &events[start..stop] {
-            enc.push(e, &mut bytes)
-                .map_err(|e| WriteError::UnknownSchema(format!("evt3 encoding: {e}")))?;
+        if p.evt2 {
+            // Each EVT 2.0 packet opens with its own TIME_HIGH word.
+            bytes = crate::events::evt2::encode(&events[start..stop])
+                .ok_or_else(|| WriteError::Encode("EVT 2.0: an event is out of range".into()))?;
+        } else {
+            for &e in &events[start..stop] {
+                enc.push(e, &mut bytes)
+                    .map_err(|e| WriteError::Encode(format!("EVT 3.0: {e}")))?;
+            }
+            enc.flush(&mut bytes);
         }
-        enc.flush(&mut bytes);
         let t_first = events
             .get(start)
             .filter(|_| stop > start)
@@ -483,7 +492,7 @@ pub fn write_scene<W: Write + Seek>(
             width: u32::from(width),
             seq,
             time_base: 0,
-            encoding: "evt3".into(),
+            encoding: if p.evt2 { "evt2" } else { "evt3" }.into(),
             is_bigendian: false,
             events: Cow::Owned(bytes),
         };

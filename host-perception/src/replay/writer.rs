@@ -29,6 +29,9 @@ pub enum WriteError {
         /// The underlying error.
         source: serde_json::Error,
     },
+    /// A payload could not be encoded (e.g. events the format cannot hold).
+    #[error("encoding a payload: {0}")]
+    Encode(String),
     /// A ROS schema this writer has no definition for.
     #[error("no ros2msg definition for schema {0}")]
     UnknownSchema(String),
