@@ -554,7 +554,7 @@ impl<E: EventSource, C: Controller> FusionNode<E, C> {
             Some(t) if t.fused => Observation::Both { person: t.world },
             Some(t) => Observation::LidarOnly { person: t.world },
             None if !event_bearings.is_empty() => Observation::CameraOnly {
-                bearing: self.camera_bearing(&pose, &event_bearings, &rig),
+                bearing: self.camera_bearing(&pose, &event_bearings),
             },
             None => Observation::None,
         };
@@ -623,7 +623,7 @@ impl<E: EventSource, C: Controller> FusionNode<E, C> {
 
     /// The camera-only bearing: the cluster nearest the track's bearing, or the one
     /// with the most events.
-    fn camera_bearing(&self, pose: &Pose2, bearings: &[f32], _rig: &SensorRig) -> f32 {
+    fn camera_bearing(&self, pose: &Pose2, bearings: &[f32]) -> f32 {
         if let Some(e) = self.track.estimate() {
             let b = subtrack_core::frames::bearing_to(e.position, pose);
             return bearings
@@ -633,9 +633,9 @@ impl<E: EventSource, C: Controller> FusionNode<E, C> {
                     subtrack_core::pairing::bearing_difference(*a, b)
                         .total_cmp(&subtrack_core::pairing::bearing_difference(*c, b))
                 })
-                .unwrap_or(bearings[0]);
+                .unwrap_or(b);
         }
-        bearings[0]
+        bearings.first().copied().unwrap_or(0.0)
     }
 }
 

@@ -40,6 +40,7 @@ pub struct Euclid {
     label: Vec<u32>,
     roots: Vec<u32>,
     root_label: Vec<u32>,
+    acc: Vec<[f64; 4]>,
 }
 
 const BIAS: i64 = 1 << 20;
@@ -147,7 +148,7 @@ impl Euclid {
             self.label[i as usize] = root_label[r as usize];
         }
         let first = out.len();
-        super::collect_clusters(points, &self.label, self.roots.len(), out);
+        super::collect_clusters(points, &self.label, self.roots.len(), &mut self.acc, out);
         let min = params.min_points;
         let mut write = first;
         for read in first..out.len() {

@@ -58,6 +58,7 @@ pub struct KMeans {
     d2: Vec<f32>,
     sums: Vec<[f64; 3]>,
     counts: Vec<u32>,
+    acc: Vec<[f64; 4]>,
 }
 
 fn dist2(a: [f32; 3], b: [f32; 3]) -> f32 {
@@ -106,7 +107,7 @@ impl KMeans {
                 break;
             }
         }
-        super::collect_clusters(points, &self.assign, m, out);
+        super::collect_clusters(points, &self.assign, m, &mut self.acc, out);
         iters
     }
 

@@ -39,6 +39,7 @@ pub(crate) fn collect_clusters(
     points: &[KeptPoint],
     labels: &[u32],
     k: usize,
+    acc: &mut Vec<[f64; 4]>,
     out: &mut Vec<Cluster>,
 ) {
     let first = out.len();
@@ -51,7 +52,8 @@ pub(crate) fn collect_clusters(
         },
     );
     // Accumulate in f64 per cluster for a centroid independent of point order.
-    let mut acc = vec![[0f64; 4]; k];
+    acc.clear();
+    acc.resize(k, [0f64; 4]);
     for (p, &l) in points.iter().zip(labels) {
         let l = l as usize;
         if l >= k {
