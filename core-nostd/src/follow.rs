@@ -1,100 +1,131 @@
 //! One control cycle after perception, in one place: centroids and a pose in, a
-//! bounded velocity command out. Pairing → world frame → track → four-case reference →
-//! NMPC. The fusion node on the robot computer, the simulator and the firmware image
-//! all call [`Follower::step`], so the logic after the centroids has one code path.
+//! reference (and, with the NMPC, a bounded velocity command) out. Pairing → grouping
+//! into a person → world frame → track → four-case reference → NMPC. The fusion node on
+//! the robot computer and the simulator call [`Tracker::update`] (then their controller),
+//! the firmware image calls [`Follower::step`] (the same tracker, then the core's NMPC),
+//! so the logic after the centroids has one code path.
 //!
 //! How the observation is chosen each cycle:
-//! 1. Event and LiDAR centroids are paired by bearing (gated). Each pair is a candidate
-//!    person position in the world frame.
-//! 2. With a live track, the pair closest to its prediction within the gate is the
-//!    person (`Both`); failing that, the unpaired LiDAR centroid closest to it
-//!    (`LidarOnly`); failing that, the unpaired event centroid whose bearing is closest
-//!    to the track's, within `camera_gate` (`CameraOnly`).
-//! 3. Without a track, the pair nearest the forward axis starts one (a person to follow
-//!    is one whose vest blinks at our scan rate *and* returns our beams); failing that,
-//!    the event centroid nearest the forward axis gives a bearing reference.
+//! 1. Event and LiDAR centroids are paired by bearing (gated). Paired LiDAR centroids
+//!    within `person_radius` of each other (horizontally) are one person — the two
+//!    reflective bands of a vest often make two clusters — merged into their
+//!    point-weighted centroid: the candidates.
+//! 2. With a live track, the candidate closest to its prediction within the gate is the
+//!    person (`Both`); failing that, the unpaired LiDAR centroids, grouped the same way
+//!    (`LidarOnly`: the camera may have missed the person while a sign was paired);
+//!    failing that, the unpaired event centroid
+//!    whose bearing is closest to the track's, within `camera_gate` (`CameraOnly`).
+//! 3. Without a track, the candidate nearest the robot's forward axis starts one (a
+//!    person to follow is one whose vest blinks at our scan rate *and* returns our
+//!    beams; signs on the walls are off to the side); failing that, the event centroid
+//!    nearest the forward axis gives a bearing reference.
 //! 4. Otherwise nothing is seen: the reference logic follows the coasting track, then holds.
 
 use crate::error::{CoreError, finite};
 use crate::frames::{SensorRig, bearing_to};
 use crate::nmpc::{Nmpc, NmpcParams, Solution, Target, Twist};
 use crate::pairing::{CAPACITY, Pairer, Pairing};
-use crate::reference::{Observation, Reference, ReferenceLogic, ReferenceParams};
+use crate::reference::{Observation, PersonEstimate, Reference, ReferenceLogic, ReferenceParams};
 use crate::track::{Track, TrackParams, UpdateOutcome};
 use crate::types::{ImageCentroid, LidarCentroid, Point3, Pose2, TimeUs, wrap_angle};
 use heapless::Vec;
 
-/// Parameters of the follower: the rig, the gates, and each stage's parameters.
+/// Parameters of the tracker: the rig, the gates, grouping, track and reference logic.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct FollowParams {
+pub struct TrackerParams {
     /// Where the sensors sit.
     pub rig: SensorRig,
     /// Largest bearing difference of an event–LiDAR pair, radians.
     pub pairing_gate: f32,
     /// Largest bearing difference between a camera-only centroid and the track, radians.
     pub camera_gate: f32,
+    /// LiDAR centroids closer than this (horizontally, metres) are one person; 0 never groups.
+    pub person_radius: f32,
     /// The track's parameters.
     pub track: TrackParams,
     /// The reference logic's parameters.
     pub reference: ReferenceParams,
-    /// The controller's parameters.
-    pub nmpc: NmpcParams,
 }
 
-/// What one cycle decided, for logs, the bridge and the tests.
-#[derive(Debug, Clone)]
-pub struct FollowOutput<const N: usize> {
+impl TrackerParams {
+    /// Checks the rig, the gates and the radius (the stages check their own parameters).
+    pub fn validate(&self) -> Result<(), CoreError> {
+        self.rig.validate()?;
+        if finite(self.pairing_gate, "pairing_gate")? <= 0.0 {
+            return Err(CoreError::InvalidParameter("pairing_gate"));
+        }
+        if finite(self.camera_gate, "camera_gate")? <= 0.0 {
+            return Err(CoreError::InvalidParameter("camera_gate"));
+        }
+        if finite(self.person_radius, "person_radius")? < 0.0 {
+            return Err(CoreError::InvalidParameter("person_radius"));
+        }
+        Ok(())
+    }
+}
+
+/// The person chosen this cycle: one or more LiDAR centroids merged.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Chosen {
+    /// Position in the world frame (point-weighted centroid of the merged centroids).
+    pub world: Point3,
+    /// The same in the LiDAR frame.
+    pub lidar: LidarCentroid,
+    /// Indices of the merged LiDAR centroids, ascending.
+    pub clusters: Vec<usize, CAPACITY>,
+    /// Whether both sensors saw it (false: the LiDAR alone, accepted by the track).
+    pub fused: bool,
+}
+
+/// What the tracker decided this cycle.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Decision {
+    /// Bearings of the event centroids (from the camera centre), radians.
+    pub event_bearings: Vec<f32, CAPACITY>,
+    /// Bearings of the LiDAR centroids (from the camera centre), radians.
+    pub lidar_bearings: Vec<f32, CAPACITY>,
+    /// The LiDAR centroids in the world frame.
+    pub lidar_world: Vec<Point3, CAPACITY>,
     /// The pairing of this cycle's centroids.
     pub pairing: Pairing,
+    /// The person taken from the LiDAR, if any.
+    pub chosen: Option<Chosen>,
+    /// Index of the event centroid taken for a camera-only bearing, if any.
+    pub camera_event: Option<usize>,
     /// The observation handed to the reference logic.
     pub observation: Observation,
-    /// Index of the LiDAR centroid taken for the person, if any.
-    pub target_lidar: Option<usize>,
-    /// Index of the event centroid taken for the person, if any.
-    pub target_event: Option<usize>,
-    /// The fused person position in the world frame, when a LiDAR centroid was used.
-    pub target_world: Option<Point3>,
+    /// The track's estimate after this cycle.
+    pub track: Option<PersonEstimate>,
     /// The reference of this cycle.
     pub reference: Reference,
-    /// The controller's solution; its `command` is what to send.
-    pub solution: Solution<f32, N>,
 }
 
-/// The follower: every stage's state, made once.
+/// Pairing, grouping, track and reference logic: everything between the centroids and
+/// the controller, with all storage made once.
 #[derive(Debug, Clone)]
-pub struct Follower<const N: usize> {
-    params: FollowParams,
+pub struct Tracker {
+    params: TrackerParams,
     pairer: Pairer,
     track: Track,
     logic: ReferenceLogic,
-    nmpc: Nmpc<f32, N>,
-    last_command: Twist<f32>,
     last_t: Option<TimeUs>,
 }
 
-impl<const N: usize> Follower<N> {
-    /// A follower with validated parameters.
-    pub fn new(params: FollowParams) -> Result<Self, CoreError> {
-        params.rig.validate()?;
-        if params.pairing_gate.is_nan() || params.pairing_gate <= 0.0 {
-            return Err(CoreError::InvalidParameter("pairing_gate"));
-        }
-        if params.camera_gate.is_nan() || params.camera_gate <= 0.0 {
-            return Err(CoreError::InvalidParameter("camera_gate"));
-        }
+impl Tracker {
+    /// A tracker with validated parameters.
+    pub fn new(params: TrackerParams) -> Result<Self, CoreError> {
+        params.validate()?;
         Ok(Self {
             params,
             pairer: Pairer::new(),
             track: Track::new(params.track)?,
             logic: ReferenceLogic::new(params.reference)?,
-            nmpc: Nmpc::new(params.nmpc)?,
-            last_command: Twist::default(),
             last_t: None,
         })
     }
 
     /// The parameters in use.
-    pub fn params(&self) -> &FollowParams {
+    pub fn params(&self) -> &TrackerParams {
         &self.params
     }
 
@@ -103,34 +134,23 @@ impl<const N: usize> Follower<N> {
         &self.track
     }
 
-    /// Forgets the person and the warm start (e.g. after an odometry jump).
+    /// Forgets the person (e.g. after an odometry jump moved the world frame).
     pub fn reset(&mut self) {
         self.track.clear();
-        self.nmpc.reset();
     }
 
-    /// The command applied in the previous cycle (the NMPC's rate limits start from it).
-    pub fn last_command(&self) -> Twist<f32> {
-        self.last_command
-    }
-
-    /// Tells the follower which command the vehicle actually applied last (e.g. zero
-    /// while the bridge held the robot), so the rate limits start from the truth.
-    pub fn set_applied_command(&mut self, command: Twist<f32>) {
-        self.last_command = command;
-    }
-
-    /// One cycle at time `t_us`, with the robot's pose and this window's centroids.
-    pub fn step(
+    /// One cycle at time `t_us`, with the robot's pose and this window's centroids (at
+    /// most [`CAPACITY`] of each; the caller keeps the strongest).
+    pub fn update(
         &mut self,
         t_us: TimeUs,
         pose: &Pose2,
         events: &[ImageCentroid],
         lidar: &[LidarCentroid],
-    ) -> Result<FollowOutput<N>, CoreError> {
+    ) -> Result<Decision, CoreError> {
         pose.validate()?;
         if self.last_t.is_some_and(|t| t_us < t) {
-            return Err(CoreError::TimeWentBackwards("follower step"));
+            return Err(CoreError::TimeWentBackwards("tracker update"));
         }
         if events.len() > CAPACITY {
             return Err(CoreError::CapacityExceeded {
@@ -145,94 +165,193 @@ impl<const N: usize> Follower<N> {
             });
         }
         let rig = self.params.rig;
-        let mut eb: Vec<f32, CAPACITY> = Vec::new();
+        let mut event_bearings: Vec<f32, CAPACITY> = Vec::new();
         for e in events {
-            let _ = eb.push(rig.image_bearing(e)?);
+            let _ = event_bearings.push(rig.image_bearing(e)?);
         }
-        let mut lb: Vec<f32, CAPACITY> = Vec::new();
-        let mut world: Vec<Point3, CAPACITY> = Vec::new();
+        let mut lidar_bearings: Vec<f32, CAPACITY> = Vec::new();
+        let mut lidar_world: Vec<Point3, CAPACITY> = Vec::new();
         for l in lidar {
-            let _ = lb.push(rig.lidar_bearing_from_camera(l)?);
-            let _ = world.push(rig.lidar_to_world(l, pose)?);
+            let _ = lidar_bearings.push(rig.lidar_bearing_from_camera(l)?);
+            let _ = lidar_world.push(rig.lidar_to_world(l, pose)?);
         }
-        let pairing = self
-            .pairer
-            .pair_bearings(&eb, &lb, self.params.pairing_gate)?;
+        let pairing = self.pairer.pair_bearings(
+            &event_bearings,
+            &lidar_bearings,
+            self.params.pairing_gate,
+        )?;
         self.track.predict(t_us)?;
         self.last_t = Some(t_us);
 
-        let mut paired: Vec<Point3, CAPACITY> = Vec::new();
+        let radius = self.params.person_radius;
+        let mut paired: Vec<usize, CAPACITY> = Vec::new();
         for p in &pairing.pairs {
-            let _ = paired.push(world[p.lidar]);
+            let _ = paired.push(p.lidar);
+        }
+        let candidates = groups(&paired, lidar, &lidar_world, radius, true);
+        let tracking = self.track.position();
+        let mut chosen = match tracking {
+            Some(_) => self.select(&candidates),
+            None => nearest_forward_axis(&candidates, &rig),
+        };
+        if chosen.is_none() && tracking.is_some() && !lidar.is_empty() {
+            // The person may be the one the camera missed, while a sign was paired.
+            let mut lone: Vec<usize, CAPACITY> = Vec::new();
+            for j in (0..lidar.len()).filter(|&j| pairing.event_for(j).is_none()) {
+                let _ = lone.push(j);
+            }
+            chosen = self.select(&groups(&lone, lidar, &lidar_world, radius, false));
         }
         let mut observation = Observation::None;
-        let (mut target_lidar, mut target_event) = (None, None);
-        if let Some(pos) = self.track.position() {
-            if let Some(k) = self.track.select(&paired) {
-                let pair = pairing.pairs[k];
-                if let UpdateOutcome::Accepted { .. } =
-                    self.track.update(t_us, world[pair.lidar])?
-                {
-                    observation = Observation::Both {
-                        person: world[pair.lidar],
+        let mut camera_event = None;
+        if let Some(c) = &chosen {
+            match self.track.update(t_us, c.world)? {
+                UpdateOutcome::Rejected { .. } => chosen = None,
+                UpdateOutcome::Started | UpdateOutcome::Accepted { .. } => {
+                    observation = if c.fused {
+                        Observation::Both { person: c.world }
+                    } else {
+                        Observation::LidarOnly { person: c.world }
                     };
-                    (target_lidar, target_event) = (Some(pair.lidar), Some(pair.event));
                 }
             }
-            if target_lidar.is_none() {
-                let unpaired = |j: &usize| pairing.event_for(*j).is_none();
-                let mut lone: Vec<Point3, CAPACITY> = Vec::new();
-                let mut lone_idx: Vec<usize, CAPACITY> = Vec::new();
-                for j in (0..lidar.len()).filter(unpaired) {
-                    let _ = lone.push(world[j]);
-                    let _ = lone_idx.push(j);
-                }
-                if let Some(k) = self.track.select(&lone) {
-                    let j = lone_idx[k];
-                    if let UpdateOutcome::Accepted { .. } = self.track.update(t_us, world[j])? {
-                        observation = Observation::LidarOnly { person: world[j] };
-                        target_lidar = Some(j);
-                    }
-                }
-            }
-            if target_lidar.is_none() {
-                let predicted = bearing_to(pos.xy(), pose);
-                if let Some(i) = nearest_bearing(&eb, predicted, |i| pairing.lidar_for(i).is_none())
-                    && bearing_gap(eb[i], predicted) <= self.params.camera_gate
-                {
-                    observation = Observation::CameraOnly { bearing: eb[i] };
-                    target_event = Some(i);
-                }
-            }
-        } else if let Some(k) = nearest_bearing_of_pairs(&pairing, &eb) {
-            let pair = pairing.pairs[k];
-            self.track.update(t_us, world[pair.lidar])?;
-            observation = Observation::Both {
-                person: world[pair.lidar],
-            };
-            (target_lidar, target_event) = (Some(pair.lidar), Some(pair.event));
-        } else if let Some(i) = nearest_bearing(&eb, 0.0, |_| true) {
-            observation = Observation::CameraOnly { bearing: eb[i] };
-            target_event = Some(i);
         }
-
-        let estimate = self.track.estimate();
-        let reference = self.logic.update(pose, &observation, estimate.as_ref())?;
-        let solution = self
-            .nmpc
-            .solve(pose, self.last_command, &Target::from(&reference))?;
-        self.last_command = solution.command;
-        let target_world = target_lidar.map(|j| world[j]);
-        Ok(FollowOutput {
+        if chosen.is_none() {
+            let unpaired = |i: usize| pairing.lidar_for(i).is_none();
+            let pick = match tracking {
+                Some(pos) => {
+                    let predicted = bearing_to(pos.xy(), pose);
+                    nearest_bearing(&event_bearings, predicted, unpaired).filter(|&i| {
+                        bearing_gap(event_bearings[i], predicted) <= self.params.camera_gate
+                    })
+                }
+                None => nearest_bearing(&event_bearings, 0.0, |_| true),
+            };
+            if let Some(i) = pick {
+                observation = Observation::CameraOnly {
+                    bearing: event_bearings[i],
+                };
+                camera_event = Some(i);
+            }
+        }
+        let track = self.track.estimate();
+        let reference = self.logic.update(pose, &observation, track.as_ref())?;
+        Ok(Decision {
+            event_bearings,
+            lidar_bearings,
+            lidar_world,
             pairing,
+            chosen,
+            camera_event,
             observation,
-            target_lidar,
-            target_event,
-            target_world,
+            track,
             reference,
-            solution,
         })
     }
+
+    /// The candidate the track's gate accepts, nearest its prediction.
+    fn select(&self, candidates: &Vec<Chosen, CAPACITY>) -> Option<Chosen> {
+        let mut worlds: Vec<Point3, CAPACITY> = Vec::new();
+        for c in candidates {
+            let _ = worlds.push(c.world);
+        }
+        self.track
+            .select(&worlds)
+            .and_then(|i| candidates.get(i).cloned())
+    }
+}
+
+/// Groups LiDAR centroids (by index) lying within `radius` of each other horizontally
+/// (single linkage) and merges each group into its point-weighted centroid.
+fn groups(
+    indices: &[usize],
+    lidar: &[LidarCentroid],
+    world: &[Point3],
+    radius: f32,
+    fused: bool,
+) -> Vec<Chosen, CAPACITY> {
+    let mut sorted: Vec<usize, CAPACITY> = Vec::new();
+    for &i in indices {
+        let _ = sorted.push(i);
+    }
+    sorted.sort_unstable();
+    let mut group_of = [usize::MAX; CAPACITY];
+    let mut out: Vec<Chosen, CAPACITY> = Vec::new();
+    for a in 0..sorted.len() {
+        if group_of[a] != usize::MAX {
+            continue;
+        }
+        let g = out.len();
+        group_of[a] = g;
+        // Grow the group: every member pulls in the unassigned centroids near it.
+        let mut members: Vec<usize, CAPACITY> = Vec::new();
+        let _ = members.push(a);
+        let mut k = 0;
+        while k < members.len() {
+            let i = members[k];
+            for b in 0..sorted.len() {
+                if group_of[b] == usize::MAX
+                    && world[sorted[i]].xy().distance(world[sorted[b]].xy()) <= radius
+                {
+                    group_of[b] = g;
+                    let _ = members.push(b);
+                }
+            }
+            k += 1;
+        }
+        let mut clusters: Vec<usize, CAPACITY> = Vec::new();
+        for &m in &members {
+            let _ = clusters.push(sorted[m]);
+        }
+        clusters.sort_unstable();
+        let _ = out.push(merge(&clusters, lidar, world, fused));
+    }
+    out
+}
+
+/// Point-weighted centroid of a group of LiDAR centroids, in both frames.
+fn merge(
+    clusters: &Vec<usize, CAPACITY>,
+    lidar: &[LidarCentroid],
+    world: &[Point3],
+    fused: bool,
+) -> Chosen {
+    let (mut l, mut w, mut n) = ([0f32; 3], [0f32; 3], 0u32);
+    for &i in clusters {
+        let c = &lidar[i];
+        let k = c.points.max(1) as f32;
+        l[0] += c.x * k;
+        l[1] += c.y * k;
+        l[2] += c.z * k;
+        w[0] += world[i].x * k;
+        w[1] += world[i].y * k;
+        w[2] += world[i].z * k;
+        n += c.points.max(1);
+    }
+    let k = 1.0 / n.max(1) as f32;
+    Chosen {
+        world: Point3::new(w[0] * k, w[1] * k, w[2] * k),
+        lidar: LidarCentroid {
+            x: l[0] * k,
+            y: l[1] * k,
+            z: l[2] * k,
+            points: n,
+        },
+        clusters: clusters.clone(),
+        fused,
+    }
+}
+
+/// The candidate nearest the robot's forward axis.
+fn nearest_forward_axis(candidates: &Vec<Chosen, CAPACITY>, rig: &SensorRig) -> Option<Chosen> {
+    let mut best: Option<(usize, f32)> = None;
+    for (k, c) in candidates.iter().enumerate() {
+        let gap = rig.lidar_bearing(&c.lidar).map_or(f32::INFINITY, f32::abs);
+        if best.is_none_or(|(_, g)| gap < g) {
+            best = Some((k, gap));
+        }
+    }
+    best.and_then(|(k, _)| candidates.get(k).cloned())
 }
 
 fn bearing_gap(a: f32, b: f32) -> f32 {
@@ -251,16 +370,79 @@ fn nearest_bearing(bearings: &[f32], to: f32, keep: impl Fn(usize) -> bool) -> O
     best.map(|(i, _)| i)
 }
 
-/// Index (into the pairs) of the pair whose event bearing is nearest the forward axis.
-fn nearest_bearing_of_pairs(pairing: &Pairing, eb: &[f32]) -> Option<usize> {
-    let mut best: Option<(usize, f32)> = None;
-    for (k, p) in pairing.pairs.iter().enumerate() {
-        let gap = bearing_gap(eb[p.event], 0.0);
-        if best.is_none_or(|(_, g)| gap < g) {
-            best = Some((k, gap));
-        }
+/// Parameters of the follower: the tracker's and the controller's.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FollowParams {
+    /// Pairing, grouping, track and reference logic.
+    pub tracker: TrackerParams,
+    /// The controller's parameters.
+    pub nmpc: NmpcParams,
+}
+
+/// What one cycle of the follower decided.
+#[derive(Debug, Clone)]
+pub struct FollowOutput<const N: usize> {
+    /// The tracker's decision (pairing, person, reference).
+    pub decision: Decision,
+    /// The controller's solution; its `command` is what to send.
+    pub solution: Solution<f32, N>,
+}
+
+/// The tracker followed by the core's NMPC: centroids and a pose in, a command out.
+#[derive(Debug, Clone)]
+pub struct Follower<const N: usize> {
+    tracker: Tracker,
+    nmpc: Nmpc<f32, N>,
+    last_command: Twist<f32>,
+}
+
+impl<const N: usize> Follower<N> {
+    /// A follower with validated parameters.
+    pub fn new(params: FollowParams) -> Result<Self, CoreError> {
+        Ok(Self {
+            tracker: Tracker::new(params.tracker)?,
+            nmpc: Nmpc::new(params.nmpc)?,
+            last_command: Twist::default(),
+        })
     }
-    best.map(|(k, _)| k)
+
+    /// The tracker.
+    pub fn tracker(&self) -> &Tracker {
+        &self.tracker
+    }
+
+    /// Forgets the person and the warm start (e.g. after an odometry jump).
+    pub fn reset(&mut self) {
+        self.tracker.reset();
+        self.nmpc.reset();
+    }
+
+    /// The command applied in the previous cycle (the NMPC's rate limits start from it).
+    pub fn last_command(&self) -> Twist<f32> {
+        self.last_command
+    }
+
+    /// Tells the follower which command the vehicle actually applied last (e.g. zero
+    /// while the bridge held the robot), so the rate limits start from the truth.
+    pub fn set_applied_command(&mut self, command: Twist<f32>) {
+        self.last_command = command;
+    }
+
+    /// One cycle: the tracker, then one NMPC solve towards its reference.
+    pub fn step(
+        &mut self,
+        t_us: TimeUs,
+        pose: &Pose2,
+        events: &[ImageCentroid],
+        lidar: &[LidarCentroid],
+    ) -> Result<FollowOutput<N>, CoreError> {
+        let decision = self.tracker.update(t_us, pose, events, lidar)?;
+        let solution =
+            self.nmpc
+                .solve(pose, self.last_command, &Target::from(&decision.reference))?;
+        self.last_command = solution.command;
+        Ok(FollowOutput { decision, solution })
+    }
 }
 
 /// Checks a command before it leaves the core: finite and within the bounds.
@@ -283,28 +465,31 @@ mod tests {
 
     fn params() -> FollowParams {
         FollowParams {
-            rig: SensorRig {
-                intrinsics: Intrinsics {
-                    fx: 1000.0,
-                    fy: 1000.0,
-                    cx: 640.0,
-                    cy: 360.0,
-                    width: 1280,
-                    height: 720,
+            tracker: TrackerParams {
+                rig: SensorRig {
+                    intrinsics: Intrinsics {
+                        fx: 1000.0,
+                        fy: 1000.0,
+                        cx: 640.0,
+                        cy: 360.0,
+                        width: 1280,
+                        height: 720,
+                    },
+                    camera: CameraMount {
+                        translation: Point3::new(0.0, 0.0, -0.08),
+                        yaw: 0.0,
+                    },
+                    lidar: LidarMount {
+                        translation: Point3::new(0.0, 0.0, 0.5),
+                        yaw: 0.0,
+                    },
                 },
-                camera: CameraMount {
-                    translation: Point3::new(0.0, 0.0, -0.08),
-                    yaw: 0.0,
-                },
-                lidar: LidarMount {
-                    translation: Point3::new(0.0, 0.0, 0.5),
-                    yaw: 0.0,
-                },
+                pairing_gate: 5f32.to_radians(),
+                camera_gate: 10f32.to_radians(),
+                person_radius: 0.4,
+                track: TrackParams::default(),
+                reference: ReferenceParams::default(),
             },
-            pairing_gate: 5f32.to_radians(),
-            camera_gate: 10f32.to_radians(),
-            track: TrackParams::default(),
-            reference: ReferenceParams::default(),
             nmpc: NmpcParams::default(),
         }
     }
@@ -318,9 +503,9 @@ mod tests {
             z: w.z - 0.5,
             points: 20,
         };
-        let cam = p.rig.camera_origin_in_robot();
+        let cam = p.tracker.rig.camera_origin_in_robot();
         let b = libm::atan2f(r.y - cam.y, r.x - cam.x);
-        let u = p.rig.intrinsics.cx - p.rig.intrinsics.fx * libm::tanf(b);
+        let u = p.tracker.rig.intrinsics.cx - p.tracker.rig.intrinsics.fx * libm::tanf(b);
         (
             ImageCentroid {
                 u,
@@ -341,10 +526,10 @@ mod tests {
         let person = Point3::new(4.0, 0.5, 1.2);
         let (e, l) = see(&p, &pose, person);
         let out = f.step(0, &pose, &[e], &[l]).unwrap();
-        assert_eq!(out.reference.case, Case::Both);
-        let w = out.target_world.unwrap();
+        assert_eq!(out.decision.reference.case, Case::Both);
+        let w = out.decision.chosen.as_ref().unwrap().world;
         assert!(w.xy().distance(person.xy()) < 1e-4);
-        assert!((out.reference.goal.position().distance(person.xy()) - 1.5).abs() < 1e-3);
+        assert!((out.decision.reference.goal.position().distance(person.xy()) - 1.5).abs() < 1e-3);
         assert!(
             out.solution.command.v > 0.0,
             "drives towards the person: {:?}",
@@ -367,10 +552,14 @@ mod tests {
             let out = f.step(k * 100_000, &pose, &[se, pe], &[sl, pl]).unwrap();
             if k == 0 {
                 // Without a track, the pair nearest the forward axis starts it.
-                assert_eq!(out.target_lidar, Some(1));
+                assert_eq!(out.decision.chosen.as_ref().map(|c| c.clusters[0]), Some(1));
             }
-            assert_eq!(out.target_lidar, Some(1), "cycle {k}");
-            assert_eq!(out.reference.case, Case::Both);
+            assert_eq!(
+                out.decision.chosen.as_ref().map(|c| c.clusters[0]),
+                Some(1),
+                "cycle {k}"
+            );
+            assert_eq!(out.decision.reference.case, Case::Both);
         }
     }
 
@@ -387,25 +576,72 @@ mod tests {
         }
         let (e, l) = see(&p, &pose, Point3::new(4.25, 0.0, 1.2));
         let out = f.step(t, &pose, &[], &[l]).unwrap();
-        assert_eq!(out.reference.case, Case::LidarOnly);
+        assert_eq!(out.decision.reference.case, Case::LidarOnly);
         t += 100_000;
         let out = f.step(t, &pose, &[e], &[]).unwrap();
-        assert_eq!(out.reference.case, Case::CameraOnly);
+        assert_eq!(out.decision.reference.case, Case::CameraOnly);
         t += 100_000;
         let out = f.step(t, &pose, &[], &[]).unwrap();
         assert_eq!(
-            (out.reference.case, out.reference.predicted),
+            (
+                out.decision.reference.case,
+                out.decision.reference.predicted
+            ),
             (Case::Hold, true)
         );
         // Past the coast timeout the track is gone: hold where the person was lost.
         t += 3_000_000;
         let out = f.step(t, &pose, &[], &[]).unwrap();
         assert_eq!(
-            (out.reference.case, out.reference.predicted),
+            (
+                out.decision.reference.case,
+                out.decision.reference.predicted
+            ),
             (Case::Hold, false)
         );
-        assert_eq!(out.reference.goal, pose);
+        assert_eq!(out.decision.reference.goal, pose);
         assert!(admissible(&out.solution.command, &p.nmpc));
+    }
+
+    #[test]
+    fn the_two_bands_of_a_vest_are_one_person() {
+        let p = params();
+        let mut f = Follower::<H>::new(p).unwrap();
+        let pose = Pose2::new(0.0, 0.0, 0.0);
+        let (e1, l1) = see(&p, &pose, Point3::new(4.0, 0.5, 1.0));
+        let (mut e2, mut l2) = see(&p, &pose, Point3::new(4.05, 0.52, 1.3));
+        l2.points = 60;
+        e2.v = 250.0;
+        let out = f.step(0, &pose, &[e1, e2], &[l1, l2]).unwrap();
+        assert_eq!(out.decision.pairing.pairs.len(), 2);
+        let c = out.decision.chosen.unwrap();
+        assert_eq!(c.clusters.as_slice(), &[0, 1]);
+        // Point-weighted: 20 points at the lower band, 60 at the upper one.
+        assert!(
+            (c.world.x - (4.0 * 20.0 + 4.05 * 60.0) / 80.0).abs() < 1e-4,
+            "{c:?}"
+        );
+        assert!((c.world.z - (1.0 * 20.0 + 1.3 * 60.0) / 80.0).abs() < 1e-4);
+        assert_eq!(c.lidar.points, 80);
+    }
+
+    #[test]
+    fn the_person_missed_by_the_camera_is_kept_while_a_sign_is_paired() {
+        let p = params();
+        let mut f = Follower::<H>::new(p).unwrap();
+        let pose = Pose2::new(0.0, 0.0, 0.0);
+        let sign = Point3::new(6.0, -2.5, 1.8);
+        let mut t = 0;
+        for k in 0..5 {
+            let (e, l) = see(&p, &pose, Point3::new(4.0 + 0.05 * k as f32, 0.5, 1.2));
+            f.step(t, &pose, &[e], &[l]).unwrap();
+            t += 100_000;
+        }
+        let (_, pl) = see(&p, &pose, Point3::new(4.25, 0.5, 1.2));
+        let (se, sl) = see(&p, &pose, sign);
+        let out = f.step(t, &pose, &[se], &[sl, pl]).unwrap();
+        assert_eq!(out.decision.reference.case, Case::LidarOnly);
+        assert_eq!(out.decision.chosen.unwrap().clusters.as_slice(), &[1]);
     }
 
     #[test]
@@ -424,7 +660,7 @@ mod tests {
         f.step(10, &pose, &[], &[]).unwrap();
         assert_eq!(
             f.step(5, &pose, &[], &[]).err(),
-            Some(CoreError::TimeWentBackwards("follower step"))
+            Some(CoreError::TimeWentBackwards("tracker update"))
         );
     }
 }

@@ -112,7 +112,7 @@ fn main() -> ! {
     let Ok(iter) = steps(FIXTURE) else {
         fail(&mut out, "fixture header")
     };
-    let rig = follow_params().rig;
+    let rig = follow_params().tracker.rig;
     let mut pairer = Pairer::new();
     let mut solve_ticks = [0u32; MAX_STEPS];
     let mut pair_ticks = [0u32; MAX_STEPS];
