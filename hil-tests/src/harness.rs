@@ -32,8 +32,9 @@ use std::io::{self, Cursor, Seek, Write};
 use std::net::UdpSocket;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
+use subtrack_bridge::bridge::Bridge;
 use subtrack_bridge::sim::{SimAutopilot, SimConfig};
-use subtrack_bridge::transport::{Transport, Udp};
+use subtrack_bridge::transport::{Endpoint, Transport, TransportError, Udp};
 use subtrack_bridge::wire::Codec;
 use subtrack_bridge::{Event as LinkEvent, Link, LinkConfig, LinkState, VelocityCommand};
 use subtrack_core::Pose2;
@@ -283,6 +284,134 @@ impl MavLoop {
     }
 }
 
+/// What the pipeline drives: the simulated PX4 with the vehicle model, or an external
+/// autopilot (PX4 SITL) whose telemetry gives the vehicle pose.
+enum Plant {
+    Sim {
+        mav: Box<MavLoop>,
+        vehicle: Vehicle,
+        odom: Odometry,
+    },
+    External {
+        bridge: Box<Bridge>,
+        /// Where the autopilot's local origin sits in the mine (position, yaw).
+        origin: (V2, f64),
+        pose: (V2, f64),
+        v: f64,
+        prev: Option<(u64, V2, f64)>,
+    },
+}
+
+impl Plant {
+    fn link(&mut self) -> &mut Link {
+        match self {
+            Plant::Sim { mav, .. } => &mut mav.link,
+            Plant::External { bridge, .. } => bridge.link_mut(),
+        }
+    }
+    fn link_ref(&self) -> &Link {
+        match self {
+            Plant::Sim { mav, .. } => &mav.link,
+            Plant::External { bridge, .. } => bridge.link(),
+        }
+    }
+    /// The MAVLink exchange for the tick starting at `t_us`.
+    fn exchange(&mut self, t_us: u64, silent: bool) -> Result<Vec<LinkEvent>, SimError> {
+        match self {
+            Plant::Sim { mav, odom, .. } => {
+                mav.ap.set_silent(silent);
+                mav.ap.set_pose(Pose2::new(
+                    odom.position.x as f32,
+                    odom.position.y as f32,
+                    odom.yaw as f32,
+                ));
+                mav.tick(t_us)
+            }
+            Plant::External { bridge, .. } => {
+                // Real time: step the bridge until its clock reaches the tick's end.
+                let mut events = Vec::new();
+                loop {
+                    let now = bridge.now_us();
+                    if now >= t_us + TICK_US {
+                        break;
+                    }
+                    let wait = Duration::from_micros((t_us + TICK_US - now).min(5_000));
+                    events.extend(
+                        bridge
+                            .step(wait)
+                            .map_err(io_err("external autopilot link"))?,
+                    );
+                }
+                Ok(events)
+            }
+        }
+    }
+    /// Advances the vehicle one tick; true while it is under offboard control.
+    fn advance(&mut self) -> bool {
+        let dt = TICK_US as f64 * 1e-6;
+        match self {
+            Plant::Sim {
+                mav, vehicle, odom, ..
+            } => {
+                let cmd = mav.ap.commanded_velocity();
+                let c = cmd.unwrap_or_default();
+                vehicle.step(f64::from(c.v), f64::from(c.omega), dt);
+                odom.step(vehicle.v, vehicle.omega, dt);
+                cmd.is_some()
+            }
+            Plant::External {
+                bridge,
+                origin,
+                pose,
+                v,
+                prev,
+            } => {
+                if let Some(fix) = bridge.link().pose() {
+                    let local = V2::new(f64::from(fix.pose.x), f64::from(fix.pose.y));
+                    let p = origin.0 + local.rotate(origin.1);
+                    let yaw = wrap(origin.1 + f64::from(fix.pose.yaw));
+                    if let Some((at, p0, _)) = *prev
+                        && fix.at_us > at
+                    {
+                        *v = (p - p0).dot(V2::from_angle(yaw)) / ((fix.at_us - at) as f64 * 1e-6);
+                    }
+                    *prev = Some((fix.at_us, p, yaw));
+                    *pose = (p, yaw);
+                }
+                bridge.link().state() == LinkState::Offboard
+            }
+        }
+    }
+    /// True pose and speed.
+    fn truth(&self) -> (V2, f64, f64) {
+        match self {
+            Plant::Sim { vehicle, .. } => (vehicle.position, vehicle.yaw, vehicle.v),
+            Plant::External { pose, v, .. } => (pose.0, pose.1, *v),
+        }
+    }
+    /// The pose the robot believes (its odometry frame).
+    fn odom(&self) -> (V2, f64) {
+        match self {
+            Plant::Sim { odom, .. } => (odom.position, odom.yaw),
+            Plant::External { origin, pose, .. } => (
+                (pose.0 - origin.0).rotate(-origin.1),
+                wrap(pose.1 - origin.1),
+            ),
+        }
+    }
+    fn jump_odom(&mut self, by: V2, dyaw: f64) {
+        if let Plant::Sim { odom, .. } = self {
+            odom.jump(by, dyaw);
+        }
+    }
+    fn dropped(&self) -> u64 {
+        match self {
+            Plant::Sim { mav, .. } => mav.dropped,
+            Plant::External { .. } => 0,
+        }
+    }
+}
+
 /// The truth at one tick, kept for rendering and scoring.
 #[derive(Debug, Clone, Copy)]
 struct Tick {
@@ -364,6 +493,9 @@ impl Stages {
     }
 }
 
+/// Message stamps and log times are the simulation clock plus this (ROS tools read a
+/// zero stamp as "no stamp"), µs.
+pub const EPOCH_US: u64 = 1_000_000;
 /// The safety distance the metrics check, metres (the paper's 1.5 m).
 pub const STANDOFF_M: f64 = 1.5;
 /// The distance the simulated robot is configured to follow at (the reference
@@ -379,8 +511,93 @@ fn active(faults: &[Fault], t: f64, pick: impl Fn(&Fault) -> Option<(f64, f64)>)
     faults.iter().filter_map(pick).any(|(a, b)| t >= a && t < b)
 }
 
-/// Runs one scenario to the end.
+/// The pipeline's settings for the simulated robot; `subtrack replay` of a run's log
+/// with these settings reproduces the run's fusion cycles exactly.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PipelineConfig {
+    /// The fusion node.
+    pub fusion: FusionParams,
+    /// The event side (detector).
+    pub events: EventParams,
+    /// The NMPC.
+    pub nmpc: NmpcParams,
+}
+
+/// The simulated robot's pipeline settings for a LiDAR mode: the library defaults
+/// with two adjustments, both documented in the crate README.
+/// - The reference logic aims at, and the NMPC keeps, one distance; the robot
+///   follows at [`FOLLOW_M`] so that braking and latency when the person stops dead
+///   stay outside the 1.5 m [`STANDOFF_M`] that the metrics check.
+/// - The fusion node calls the controller once per LiDAR scan, so the NMPC's step is
+///   the scan period, with its per-step rate limits scaled to keep the default
+///   accelerations (2 m/s², 3 rad/s²).
+pub fn pipeline_config(lidar: &crate::lidar::LidarConfig) -> PipelineConfig {
+    let period_us = lidar.period_us();
+    let mut fusion = FusionParams {
+        scan_period_us: period_us,
+        align_tolerance_us: period_us,
+        lidar_silence_us: 3 * period_us,
+        ..FusionParams::default()
+    };
+    fusion.reference.standoff = FOLLOW_M as f32;
+    let d = NmpcParams::default();
+    let dt = period_us as f32 * 1e-6;
+    let nmpc = NmpcParams {
+        dt,
+        dv_max: d.dv_max / d.dt * dt,
+        domega_max: d.domega_max / d.dt * dt,
+        ..d
+    };
+    let mut events = EventParams {
+        window_us: period_us,
+        ..EventParams::default()
+    };
+    if lidar.rate_hz > 15.0 {
+        events.filter.band = subtrack_perception::events::filter::Band::OUSTER_20HZ;
+    }
+    PipelineConfig {
+        fusion,
+        events,
+        nmpc,
+    }
+}
+
+/// Runs one scenario to the end against the simulated PX4.
 pub fn run(scn: &Scenario, opts: &SimOptions) -> Result<RunOutcome, SimError> {
+    run_with(scn, opts, None)
+}
+
+/// Runs a scenario in real time against an external autopilot (PX4 SITL or a robot)
+/// at `url` (`udpout:HOST:PORT`, `udpin:ADDR:PORT`): the vehicle pose comes from the
+/// autopilot's telemetry, its local origin placed at the route's start behind the
+/// person, facing along the route, and the sensors are rendered from it. Faults that
+/// act on the simulated autopilot (packet loss, link loss, odometry jump) do not
+/// apply. Writes the usual files into `dir` when given.
+pub fn run_external(
+    scn: &Scenario,
+    seed: u64,
+    url: &str,
+    dir: Option<&Path>,
+) -> Result<RunOutcome, SimError> {
+    let log = match dir {
+        Some(d) => {
+            std::fs::create_dir_all(d).map_err(io_err("create output folder"))?;
+            LogTarget::File(d.join("run.mcap"))
+        }
+        None => LogTarget::None,
+    };
+    let out = run_with(scn, &SimOptions { seed, log }, Some(url))?;
+    if let Some(d) = dir {
+        write_reports(scn, &out, d)?;
+    }
+    Ok(out)
+}
+
+fn run_with(
+    scn: &Scenario,
+    opts: &SimOptions,
+    external: Option<&str>,
+) -> Result<RunOutcome, SimError> {
     let wall0 = Instant::now();
     let mut stages = Stages::default();
     let root = Rng::new(opts.seed);
@@ -389,7 +606,6 @@ pub fn run(scn: &Scenario, opts: &SimOptions) -> Result<RunOutcome, SimError> {
     let route = &scn.route;
     let lidar = scn.lidar;
     let period_us = lidar.period_us();
-    let scan_hz = lidar.rate_hz;
     let rig = default_rig();
     let head = Head::from_rig(&rig);
     let k = &rig.intrinsics;
@@ -402,36 +618,13 @@ pub fn run(scn: &Scenario, opts: &SimOptions) -> Result<RunOutcome, SimError> {
         cy: f64::from(k.cy),
         ..CameraConfig::default()
     };
-    // The reference logic aims at, and the NMPC keeps, one distance; the robot is
-    // configured to follow at FOLLOW_M so that braking and latency when the person
-    // stops dead stay outside the 1.5 m standoff the metrics check.
-    let mut fusion = FusionParams {
-        scan_period_us: period_us,
-        align_tolerance_us: period_us,
-        lidar_silence_us: 3 * period_us,
-        ..FusionParams::default()
-    };
-    fusion.reference.standoff = FOLLOW_M as f32;
+    let PipelineConfig {
+        fusion,
+        events: event_params,
+        nmpc,
+    } = pipeline_config(&lidar);
     let standoff = STANDOFF_M;
-    // The fusion node calls the controller once per LiDAR scan, so the NMPC's step is
-    // the scan period, with its per-step rate limits scaled to keep the default
-    // accelerations (2 m/s², 3 rad/s²).
-    let d = NmpcParams::default();
-    let dt = period_us as f32 * 1e-6;
-    let nmpc = NmpcParams {
-        dt,
-        dv_max: d.dv_max / d.dt * dt,
-        domega_max: d.domega_max / d.dt * dt,
-        ..d
-    };
     let reverse_speed = f64::from(-nmpc.v_min).max(0.0);
-    let mut event_params = EventParams {
-        window_us: period_us,
-        ..EventParams::default()
-    };
-    if scan_hz > 15.0 {
-        event_params.filter.band = subtrack_perception::events::filter::Band::OUSTER_20HZ;
-    }
     let events = PacketDetector::new(event_params);
     let controller =
         NmpcController::new(nmpc).map_err(|e| SimError::Config(format!("NMPC: {e}")))?;
@@ -448,8 +641,6 @@ pub fn run(scn: &Scenario, opts: &SimOptions) -> Result<RunOutcome, SimError> {
         alpha_max: f64::from(nmpc.domega_max / nmpc.dt).max(0.5),
         ..VehicleParams::default()
     };
-    let mut vehicle = Vehicle::new(start, yaw0, vparams);
-    let mut odom = Odometry::new(start, yaw0, root.fork(1));
     let loss = scn
         .faults
         .iter()
@@ -458,7 +649,32 @@ pub fn run(scn: &Scenario, opts: &SimOptions) -> Result<RunOutcome, SimError> {
             _ => None,
         })
         .unwrap_or(0.0);
-    let mut mav = MavLoop::new(loss, root.fork(2))?;
+    let mut plant = match external {
+        None => Plant::Sim {
+            mav: Box::new(MavLoop::new(loss, root.fork(2))?),
+            vehicle: Vehicle::new(start, yaw0, vparams),
+            odom: Odometry::new(start, yaw0, root.fork(1)),
+        },
+        Some(url) => {
+            let endpoint: Endpoint = url
+                .parse()
+                .map_err(|e: TransportError| SimError::Config(e.to_string()))?;
+            let cfg = LinkConfig {
+                arm: true,
+                ..LinkConfig::default()
+            };
+            Plant::External {
+                bridge: Box::new(
+                    Bridge::open(&endpoint, cfg)
+                        .map_err(|e| SimError::Config(format!("autopilot {url}: {e}")))?,
+                ),
+                origin: (start, yaw0),
+                pose: (start, yaw0),
+                v: 0.0,
+                prev: None,
+            }
+        }
+    };
     let mut lidar_rng = root.fork(3);
     let mut cam_rng = root.fork(4);
     let hot = cam.hot_pixel_sites(&mut root.fork(5));
@@ -507,30 +723,29 @@ pub fn run(scn: &Scenario, opts: &SimOptions) -> Result<RunOutcome, SimError> {
     }
     let spot_seed = root.fork(7).next_u64();
 
-    let push_tick = |ticks: &mut Vec<Tick>,
-                     truth: &mut Vec<TruthSample>,
-                     t_us: u64,
-                     v: &Vehicle,
-                     o: &Odometry| {
-        let t = t_us as f64 * 1e-6;
-        let p = route.state_at(t);
-        ticks.push(Tick {
-            robot: v.position,
-            yaw: v.yaw,
-            odom: o.position,
-            odom_yaw: o.yaw,
-        });
-        truth.push(TruthSample {
-            t,
-            robot: v.position,
-            robot_yaw: v.yaw,
-            person: p.position,
-            person_vel: p.velocity,
-            robot_v: v.v,
-            section: mine.section_at(p.position),
-        });
-    };
-    push_tick(&mut ticks, &mut truth, 0, &vehicle, &odom);
+    let push_tick =
+        |ticks: &mut Vec<Tick>, truth: &mut Vec<TruthSample>, t_us: u64, plant: &Plant| {
+            let (robot, yaw, speed) = plant.truth();
+            let (odom_p, odom_yaw) = plant.odom();
+            let t = t_us as f64 * 1e-6;
+            let p = route.state_at(t);
+            ticks.push(Tick {
+                robot,
+                yaw,
+                odom: odom_p,
+                odom_yaw,
+            });
+            truth.push(TruthSample {
+                t,
+                robot,
+                robot_yaw: yaw,
+                person: p.position,
+                person_vel: p.velocity,
+                robot_v: speed,
+                section: mine.section_at(p.position),
+            });
+        };
+    push_tick(&mut ticks, &mut truth, 0, &plant);
 
     for tick in 0..n_ticks {
         let t_us = tick * TICK_US;
@@ -540,44 +755,38 @@ pub fn run(scn: &Scenario, opts: &SimOptions) -> Result<RunOutcome, SimError> {
             Fault::LinkLoss(a, b) => Some((*a, *b)),
             _ => None,
         });
-        mav.ap.set_silent(silent);
         for (i, f) in scn.faults.iter().enumerate() {
             if let Fault::OdometryJump(at, by, dyaw) = f
                 && !jumped[i]
                 && t >= *at
             {
-                odom.jump(*by, *dyaw);
+                plant.jump_odom(*by, *dyaw);
                 jumped[i] = true;
             }
         }
         // 1. MAVLink.
-        mav.ap.set_pose(Pose2::new(
-            odom.position.x as f32,
-            odom.position.y as f32,
-            odom.yaw as f32,
-        ));
-        let link_events = stages.time("mavlink", || mav.tick(t_us))?;
+        let link_events = stages.time("mavlink", || plant.exchange(t_us, silent))?;
         for e in link_events {
             match e {
-                LinkEvent::Connected { .. } if mav.link.state() == LinkState::Connected => {
-                    let _ = mav.link.start_streaming(t_us);
-                    let _ = mav.link.request_offboard();
+                LinkEvent::Connected { .. } if plant.link().state() == LinkState::Connected => {
+                    let _ = plant.link().start_streaming(t_us);
+                    let _ = plant.link().request_offboard();
                 }
                 LinkEvent::CommandRefused { .. }
                 | LinkEvent::CommandTimedOut { .. }
                 | LinkEvent::OffboardNotConfirmed
                 | LinkEvent::OffboardLeft { .. } => {
-                    let _ = mav.link.request_offboard();
+                    let _ = plant.link().request_offboard();
                 }
                 _ => {}
             }
             link_log.push((t, format!("{e:?}")));
         }
         // Retry an entry that was refused while the stream was too young.
-        if mav.link.state() == LinkState::Streaming && !mav.link.entry_in_progress() {
-            let _ = mav.link.request_offboard();
+        if plant.link().state() == LinkState::Streaming && !plant.link().entry_in_progress() {
+            let _ = plant.link().request_offboard();
         }
-        if let Some(fix) = mav.link.pose()
+        if let Some(fix) = plant.link_ref().pose()
             && last_fix.is_none_or(|(at, _)| fix.at_us > at)
         {
             let (v, w) = match last_fix {
@@ -592,7 +801,7 @@ pub fn run(scn: &Scenario, opts: &SimOptions) -> Result<RunOutcome, SimError> {
                 _ => (0.0, 0.0),
             };
             let msg = OdomMsg::planar(
-                Header::new(fix.at_us * 1000, "odom"),
+                Header::new((fix.at_us + EPOCH_US) * 1000, "odom"),
                 "base_link",
                 RosPose::planar(
                     f64::from(fix.pose.x),
@@ -602,23 +811,17 @@ pub fn run(scn: &Scenario, opts: &SimOptions) -> Result<RunOutcome, SimError> {
                 v,
                 w,
             );
-            outbox.push((fix.at_us * 1000, Msg::Odom(msg.encode())));
+            outbox.push(((fix.at_us + EPOCH_US) * 1000, Msg::Odom(msg.encode())));
             last_fix = Some((fix.at_us, fix.pose));
         }
         // 2. The vehicle.
-        let cmd = mav.ap.commanded_velocity();
-        if cmd.is_some() {
+        if stages.time("vehicle", || plant.advance()) {
             offboard_ticks += 1;
         }
-        let c = cmd.unwrap_or_default();
-        stages.time("vehicle", || {
-            let dt = TICK_US as f64 * 1e-6;
-            vehicle.step(f64::from(c.v), f64::from(c.omega), dt);
-            odom.step(vehicle.v, vehicle.omega, dt);
-        });
-        min_wall = min_wall.min(mine.wall_clearance(vehicle.position));
+        let (robot_now, robot_yaw, _) = plant.truth();
+        min_wall = min_wall.min(mine.wall_clearance(robot_now));
         let t_next = t_us + TICK_US;
-        push_tick(&mut ticks, &mut truth, t_next, &vehicle, &odom);
+        push_tick(&mut ticks, &mut truth, t_next, &plant);
 
         // 3. Sensors: the camera's events for this tick, and at the end of each
         //    revolution the LiDAR scan.
@@ -730,7 +933,7 @@ pub fn run(scn: &Scenario, opts: &SimOptions) -> Result<RunOutcome, SimError> {
                 // The driver stamps a packet with the time of its first event.
                 let stamp = events_buf.first().map_or(c0, |e| e.t_us);
                 let pkt = EventPacket {
-                    header: Header::new(stamp * 1000, "camera"),
+                    header: Header::new((stamp + EPOCH_US) * 1000, "camera"),
                     height: u32::from(cam.height),
                     width: u32::from(cam.width),
                     seq,
@@ -742,7 +945,7 @@ pub fn run(scn: &Scenario, opts: &SimOptions) -> Result<RunOutcome, SimError> {
                 Ok(pkt.encode())
             })?;
             seq += 1;
-            outbox.push((c1 * 1000, Msg::Events(pkt)));
+            outbox.push(((c1 + EPOCH_US) * 1000, Msg::Events(pkt)));
         }
         let end_of_scan = t_next.is_multiple_of(period_us);
         let t0 = t_next.saturating_sub(period_us);
@@ -768,7 +971,7 @@ pub fn run(scn: &Scenario, opts: &SimOptions) -> Result<RunOutcome, SimError> {
             let cdr = stages.time("encode", || {
                 let data = scan.to_bytes();
                 PointCloud2 {
-                    header: Header::new(t0 * 1000, "os_sensor"),
+                    header: Header::new((t0 + EPOCH_US) * 1000, "os_sensor"),
                     height: u32::from(scan.channels),
                     width: u32::from(scan.columns),
                     fields: ouster_fields(),
@@ -780,13 +983,12 @@ pub fn run(scn: &Scenario, opts: &SimOptions) -> Result<RunOutcome, SimError> {
                 }
                 .encode()
             });
-            outbox.push((t_next * 1000, Msg::Cloud(cdr)));
+            outbox.push(((t_next + EPOCH_US) * 1000, Msg::Cloud(cdr)));
         }
         // Feed the node and the log in log-time order.
         outbox.sort_by_key(|(t, m)| (*t, m.order()));
         cycles.clear();
         for (log_ns, msg) in outbox.drain(..) {
-            let t_msg = log_ns / 1000;
             if let Some(w) = writer.as_mut() {
                 stages.time("log", || -> Result<(), WriteError> {
                     match &msg {
@@ -811,7 +1013,9 @@ pub fn run(scn: &Scenario, opts: &SimOptions) -> Result<RunOutcome, SimError> {
                     }
                     Msg::Events(b) => {
                         let p = EventPacket::decode(b).map_err(|e| bad(&e))?;
-                        node.push(Input::Events(t_msg, &p), &mut cycles)
+                        // As a replay does: the packet's header stamp.
+                        let stamp = p.header.stamp.as_micros();
+                        node.push(Input::Events(stamp, &p), &mut cycles)
                             .map_err(|e| bad(&e))?;
                     }
                     Msg::Odom(b) => {
@@ -833,7 +1037,7 @@ pub fn run(scn: &Scenario, opts: &SimOptions) -> Result<RunOutcome, SimError> {
             let s = score(c, &ticks, route, &mine, &vest, &cam, &head);
             if let Some(w) = writer.as_mut() {
                 let msg = serde_json::json!({
-                    "t_us": c.t_us,
+                    "t_us": c.t_us.saturating_sub(EPOCH_US),
                     "case": format!("{:?}", c.reference.case),
                     "target": c.target.as_ref().map(|t| [t.world.x, t.world.y, t.world.z]),
                     "fused": c.target.as_ref().is_some_and(|t| t.fused),
@@ -846,7 +1050,7 @@ pub fn run(scn: &Scenario, opts: &SimOptions) -> Result<RunOutcome, SimError> {
                         TOPIC_CYCLE,
                         "subtrack.SimCycle",
                         CYCLE_SCHEMA,
-                        t_next * 1000,
+                        (t_next + EPOCH_US) * 1000,
                         &msg,
                     )
                 })?;
@@ -855,12 +1059,12 @@ pub fn run(scn: &Scenario, opts: &SimOptions) -> Result<RunOutcome, SimError> {
         }
         if let Some(c) = cycles.last() {
             let cmd = c.control.command;
-            mav.link.set_velocity(
+            plant.link().set_velocity(
                 VelocityCommand {
                     v: cmd.v,
                     omega: cmd.omega,
                 },
-                c.t_us,
+                c.t_us.saturating_sub(EPOCH_US),
             );
         }
         if let Some(w) = writer.as_mut()
@@ -869,7 +1073,7 @@ pub fn run(scn: &Scenario, opts: &SimOptions) -> Result<RunOutcome, SimError> {
             let (bc, bz) = vest.band_centroid(&person);
             let msg = serde_json::json!({
                 "t_us": t_next,
-                "robot": [vehicle.position.x, vehicle.position.y, vehicle.yaw],
+                "robot": [robot_now.x, robot_now.y, robot_yaw],
                 "person": [person.position.x, person.position.y, person.heading],
                 "bands_centroid": [bc.x, bc.y, bz],
             });
@@ -878,11 +1082,19 @@ pub fn run(scn: &Scenario, opts: &SimOptions) -> Result<RunOutcome, SimError> {
                     TOPIC_TRUTH,
                     "subtrack.SimTruth",
                     TRUTH_SCHEMA,
-                    t_next * 1000,
+                    (t_next + EPOCH_US) * 1000,
                     &msg,
                 )
             })?;
         }
+    }
+    // End of input: the node processes what it still holds, as a replay does.
+    cycles.clear();
+    stages
+        .time("pipeline", || node.finish(&mut cycles))
+        .map_err(|e| SimError::Pipeline(e.to_string()))?;
+    for c in &cycles {
+        scored.push(score(c, &ticks, route, &mine, &vest, &cam, &head));
     }
     let log = match writer {
         Some(w) => {
@@ -904,7 +1116,7 @@ pub fn run(scn: &Scenario, opts: &SimOptions) -> Result<RunOutcome, SimError> {
         warmup_s: route.lead_in_s + 5.0,
     };
     let mut m = metrics::compute(&scn.name, opts.seed, &truth, &scored, &mp);
-    m.mavlink_dropped = mav.dropped;
+    m.mavlink_dropped = plant.dropped();
     m.offboard_s = offboard_ticks as f64 * TICK_US as f64 * 1e-6;
     m.min_wall_clearance_m = min_wall;
     let wall = wall0.elapsed().as_secs_f64();
@@ -917,7 +1129,12 @@ pub fn run(scn: &Scenario, opts: &SimOptions) -> Result<RunOutcome, SimError> {
         wall_s: wall,
         real_time_factor: if wall > 0.0 { m.sim_s / wall } else { 0.0 },
     };
-    let checks = checks(scn, &m, &truth, offboard_at_end(&mav));
+    let checks = checks(
+        scn,
+        &m,
+        &truth,
+        plant.link_ref().state() == LinkState::Offboard,
+    );
     let markers = scn
         .faults
         .iter()
@@ -940,10 +1157,6 @@ pub fn run(scn: &Scenario, opts: &SimOptions) -> Result<RunOutcome, SimError> {
     })
 }
 
-fn offboard_at_end(mav: &MavLoop) -> bool {
-    mav.link.state() == LinkState::Offboard
-}
-
 const CYCLE_SCHEMA: &str = r#"{"type":"object","properties":{"t_us":{"type":"integer"},"case":{"type":"string"},"target":{"type":["array","null"],"items":{"type":"number"}},"fused":{"type":"boolean"},"v":{"type":"number"},"omega":{"type":"number"},"status":{"type":"string"}}}"#;
 const TRUTH_SCHEMA: &str = r#"{"type":"object","properties":{"t_us":{"type":"integer"},"robot":{"type":"array","items":{"type":"number"}},"person":{"type":"array","items":{"type":"number"}},"bands_centroid":{"type":"array","items":{"type":"number"}}}}"#;
 
@@ -957,8 +1170,9 @@ fn score(
     cam: &CameraConfig,
     head: &Head,
 ) -> CycleSample {
-    let t = c.t_us as f64 * 1e-6;
-    let i = ((c.t_us / TICK_US) as usize).min(ticks.len().saturating_sub(1));
+    let t_us = c.t_us.saturating_sub(EPOCH_US);
+    let t = t_us as f64 * 1e-6;
+    let i = ((t_us / TICK_US) as usize).min(ticks.len().saturating_sub(1));
     let tk = ticks.get(i).copied().unwrap_or(Tick {
         robot: V2::default(),
         yaw: 0.0,
@@ -1090,6 +1304,11 @@ pub fn run_to_dir(scn: &Scenario, seed: u64, dir: &Path) -> Result<RunOutcome, S
             log: LogTarget::File(dir.join("run.mcap")),
         },
     )?;
+    write_reports(scn, &out, dir)?;
+    Ok(out)
+}
+
+fn write_reports(scn: &Scenario, out: &RunOutcome, dir: &Path) -> Result<(), SimError> {
     let svg = report::svg(
         &scn.mine(),
         &out.truth,
@@ -1102,5 +1321,5 @@ pub fn run_to_dir(scn: &Scenario, seed: u64, dir: &Path) -> Result<RunOutcome, S
     std::fs::write(dir.join("report.svg"), svg).map_err(io_err("write report.svg"))?;
     std::fs::write(dir.join("metrics.json"), out.to_json())
         .map_err(io_err("write metrics.json"))?;
-    Ok(out)
+    Ok(())
 }

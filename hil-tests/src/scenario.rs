@@ -396,6 +396,32 @@ pub fn by_name(name: &str) -> Option<Scenario> {
     all().into_iter().find(|s| s.name == name)
 }
 
+/// A 10-second straight walk in the lit entrance: the cheapest closed loop, for
+/// smoke tests in debug builds.
+pub fn smoke() -> Scenario {
+    let start = V2::new(-60.0, 0.0);
+    let mut r = route(
+        "smoke",
+        vec![start, start + V2::new(6.0, 0.0)],
+        vec![],
+        None,
+    );
+    r.lead_in_s = 2.0;
+    Scenario {
+        name: "smoke".into(),
+        description: "a 10 s walk in the lit entrance".into(),
+        route: r,
+        lidar: ci_lidar(),
+        faults: vec![],
+        thresholds: Thresholds {
+            min_recall: 0.5,
+            ..Thresholds::default()
+        },
+        tail_s: 1.0,
+        full_map: false,
+    }
+}
+
 /// A random short route for the sweep: 15–25 s of walking at 0.7–0.8 m/s from a random
 /// place in the entrance or roundel, with random turns and a stop, and a random fault.
 pub fn sweep(seed: u64) -> Scenario {

@@ -1,13 +1,17 @@
-//! Closed-loop scenario tests: every scenario runs end to end and meets its thresholds.
+//! Closed-loop scenario tests: every scenario runs end to end through the real
+//! pipeline and bridge and meets its thresholds.
+//!
+//! The full runs simulate minutes of sensor data; they run in release builds
+//! (`cargo test -p subtrack-hil --release`) and are ignored in debug builds, where
+//! only the 10-second smoke run is cheap enough.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use subtrack_hil::harness::{LogTarget, SimOptions, run};
-use subtrack_hil::scenario;
+use subtrack_hil::harness::{LogTarget, RunOutcome, SimOptions, run};
+use subtrack_hil::scenario::{self, Scenario};
 
-fn run_named(name: &str, seed: u64) -> subtrack_hil::harness::RunOutcome {
-    let scn = scenario::by_name(name).expect("scenario");
+fn run_scn(scn: &Scenario, seed: u64) -> RunOutcome {
     let out = run(
-        &scn,
+        scn,
         &SimOptions {
             seed,
             log: LogTarget::None,
@@ -23,11 +27,107 @@ fn run_named(name: &str, seed: u64) -> subtrack_hil::harness::RunOutcome {
             c.detail
         );
     }
+    assert!(
+        out.timing.real_time_factor > 1.0 || cfg!(debug_assertions),
+        "slower than real time: {:.2}x",
+        out.timing.real_time_factor
+    );
+    out
+}
+
+fn passes(name: &str) -> RunOutcome {
+    let scn = scenario::by_name(name).expect("scenario");
+    let out = run_scn(&scn, 1);
+    let failed: Vec<_> = out.checks.iter().filter(|c| !c.ok).collect();
+    assert!(failed.is_empty(), "{name}: {failed:?}");
     out
 }
 
 #[test]
-fn demo_passes() {
-    let out = run_named("demo", 1);
-    assert!(out.passed());
+fn smoke_closed_loop_follows() {
+    let out = run_scn(&scenario::smoke(), 3);
+    let m = &out.metrics;
+    assert!(m.offboard_s > 5.0, "never entered offboard: {m:?}");
+    assert!(m.robot_distance_m > 3.0, "did not follow: {m:?}");
+    assert!(m.fused_cycles > 20, "{m:?}");
+    assert!(out.passed(), "{:?}", out.checks);
+}
+
+macro_rules! scenario_test {
+    ($fn:ident, $name:literal) => {
+        #[test]
+        #[cfg_attr(debug_assertions, ignore = "minutes of simulation: run with --release")]
+        fn $fn() {
+            passes($name);
+        }
+    };
+    ($fn:ident, $name:literal, known_failure = $why:literal) => {
+        /// Fails today because of the pipeline, not the simulator (see the crate
+        /// README, "Known failures"); run with `--include-ignored` to check a fix.
+        #[test]
+        #[ignore = $why]
+        fn $fn() {
+            passes($name);
+        }
+    };
+}
+
+scenario_test!(demo, "demo");
+scenario_test!(
+    route_b_a,
+    "route-b-a",
+    known_failure =
+        "pipeline: person lost at the roundel junction after a stop; Hold never re-acquires"
+);
+scenario_test!(
+    route_a_c,
+    "route-a-c",
+    known_failure = "pipeline: track re-acquires a wall sign after losing the person"
+);
+scenario_test!(
+    route_c_a_b,
+    "route-c-a-b",
+    known_failure = "pipeline: 1.44 m at the turn at A, then the person is lost"
+);
+scenario_test!(camera_dropout, "camera-dropout");
+scenario_test!(lidar_dropout, "lidar-dropout");
+scenario_test!(glare, "glare");
+scenario_test!(
+    sign_occlusion,
+    "sign-occlusion",
+    known_failure = "pipeline: the track moves to the reflective board the person passes behind"
+);
+scenario_test!(second_lidar, "second-lidar");
+scenario_test!(
+    mavlink_loss,
+    "mavlink-loss",
+    known_failure =
+        "pipeline: lost heartbeats stop the robot, then the track re-acquires a wall sign"
+);
+scenario_test!(odometry_jump, "odometry-jump");
+scenario_test!(
+    link_loss,
+    "link-loss",
+    known_failure = "pipeline: after the 3 s stop the track re-acquires a wall sign"
+);
+
+#[test]
+fn every_scenario_has_a_test() {
+    let tested = [
+        "demo",
+        "route-b-a",
+        "route-a-c",
+        "route-c-a-b",
+        "camera-dropout",
+        "lidar-dropout",
+        "glare",
+        "sign-occlusion",
+        "second-lidar",
+        "mavlink-loss",
+        "odometry-jump",
+        "link-loss",
+    ];
+    for s in scenario::all() {
+        assert!(tested.contains(&s.name.as_str()), "{} has no test", s.name);
+    }
 }

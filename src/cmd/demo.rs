@@ -1,0 +1,32 @@
+//! `subtrack demo`: the short closed-loop run of the README, end to end in seconds.
+
+use anyhow::Context;
+use std::path::PathBuf;
+use subtrack_hil::{harness, scenario};
+
+/// Arguments of `subtrack demo`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Folder for run.mcap, report.svg and metrics.json.
+    #[arg(long, value_name = "DIR", default_value = "subtrack-demo")]
+    out: PathBuf,
+    /// Seed of every random draw in the simulation.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+}
+
+/// Runs the demo scenario and prints its metrics.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let scn = scenario::by_name("demo").context("the demo scenario is missing")?;
+    eprintln!("subtrack demo: {} (seed {})", scn.description, args.seed);
+    let out = harness::run_to_dir(&scn, args.seed, &args.out)
+        .with_context(|| format!("simulating into {}", args.out.display()))?;
+    print!("{}", out.metrics.table(Some(&out.timing)));
+    super::sim::print_checks(&out);
+    println!(
+        "\nwrote {0}/run.mcap (replay: subtrack replay {0}/run.mcap --out {0}/replay.mcap), {0}/report.svg, {0}/metrics.json",
+        args.out.display()
+    );
+    anyhow::ensure!(out.passed(), "the demo missed its thresholds (see above)");
+    Ok(())
+}

@@ -1,0 +1,91 @@
+//! `subtrack sim`: any closed-loop scenario (the paper's routes, the faults).
+
+use anyhow::Context;
+use std::path::PathBuf;
+use subtrack_hil::{harness, scenario};
+
+/// Arguments of `subtrack sim`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Scenario to run (see --list).
+    #[arg(long, value_name = "NAME", required_unless_present = "list")]
+    scenario: Option<String>,
+    /// List the scenarios and exit.
+    #[arg(long)]
+    list: bool,
+    /// Seed of every random draw in the simulation.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Drive an external autopilot (e.g. PX4 SITL) instead of the simulated one:
+    /// `udpout:HOST:PORT` or `udpin:ADDR:PORT`.
+    #[arg(long, value_name = "URL")]
+    autopilot: Option<String>,
+    /// Folder for run.mcap, report.svg and metrics.json (none written without it).
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+    /// Print the metrics as JSON instead of a table.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Prints each threshold check of a run.
+pub fn print_checks(out: &harness::RunOutcome) {
+    println!("checks:");
+    for c in &out.checks {
+        println!(
+            "  [{}] {}: {}",
+            if c.ok { " ok " } else { "FAIL" },
+            c.name,
+            c.detail
+        );
+    }
+}
+
+/// Runs the chosen scenario (or lists them).
+pub fn run(args: Args) -> anyhow::Result<()> {
+    if args.list {
+        for s in scenario::all() {
+            println!(
+                "{:<16} {:>6.0} s  {}",
+                s.name,
+                s.duration_s(),
+                s.description
+            );
+        }
+        return Ok(());
+    }
+    let name = args.scenario.context("--scenario NAME is required")?;
+    let scn = scenario::by_name(&name).with_context(|| {
+        let names: Vec<String> = scenario::all().into_iter().map(|s| s.name).collect();
+        format!("no scenario '{name}'; known: {}", names.join(", "))
+    })?;
+    let out = match (&args.autopilot, &args.out) {
+        (Some(url), dir) => harness::run_external(&scn, args.seed, url, dir.as_deref())
+            .with_context(|| format!("running {name} against {url}"))?,
+        (None, Some(dir)) => harness::run_to_dir(&scn, args.seed, dir)
+            .with_context(|| format!("simulating {name} into {}", dir.display()))?,
+        (None, None) => harness::run(
+            &scn,
+            &harness::SimOptions {
+                seed: args.seed,
+                log: harness::LogTarget::None,
+            },
+        )
+        .with_context(|| format!("simulating {name}"))?,
+    };
+    if args.json {
+        println!("{}", out.to_json());
+    } else {
+        print!("{}", out.metrics.table(Some(&out.timing)));
+        print_checks(&out);
+    }
+    if let Some(dir) = &args.out {
+        println!(
+            "wrote {0}/run.mcap, {0}/report.svg, {0}/metrics.json",
+            dir.display()
+        );
+    }
+    let failed = out.checks.iter().filter(|c| !c.ok).count();
+    anyhow::ensure!(failed == 0, "{failed} check(s) failed");
+    Ok(())
+}
