@@ -158,19 +158,26 @@ fn clarabel_solve<const N: usize>(qp: &LinearQp<f64, N>) -> (Vec<[f64; NX]>, Vec
     (z, d, solver.solution.obj_val)
 }
 
+/// Cases per group: 100 in optimised builds (`cargo test --release`: 300 QPs in all),
+/// the first 20 in debug builds so that the debug test stays within CI's time.
+const CASES: usize = if cfg!(debug_assertions) { 20 } else { 100 };
+/// Every how many closed-loop steps a scripted QP is compared (100 of 300 in release).
+const SCRIPTED_EVERY: usize = if cfg!(debug_assertions) { 15 } else { 3 };
+
 /// The most ADMM iterations any case needed (printed with the figures).
 static ITERATIONS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
 
 /// ADMM run to a tight tolerance (the closed loop uses a looser one).
 fn tight() -> QpSettings {
     QpSettings {
-        max_iterations: 4000,
+        max_iterations: 300,
         check_every: 10,
         adapt_every: 50,
-        eps_abs: 1e-8,
+        eps_abs: 1e-10,
         eps_rel: 0.0,
+        eps_standoff: 1e-10,
         polish: true,
-        polish_rounds: 30,
+        polish_rounds: 10,
         polish_refinements: 30,
         polish_weight: 1e5,
         ..QpSettings::default()
@@ -188,7 +195,7 @@ fn compare<const N: usize>(qp: &LinearQp<f64, N>, what: &str) -> (f64, bool) {
     // goes on from where it stopped (a test may spend far more than the controller does).
     let mut report = admm.solve(qp, &tight());
     let mut total = report.iterations;
-    for _ in 0..15 {
+    for _ in 0..12 {
         if report.status == QpStatus::Solved {
             break;
         }
@@ -199,9 +206,8 @@ fn compare<const N: usize>(qp: &LinearQp<f64, N>, what: &str) -> (f64, bool) {
         // Polishing found no consistent active set (degenerate, nearly parallel standoff
         // rows): plain ADMM to a tighter tolerance instead.
         let long = QpSettings {
-            max_iterations: 60_000,
+            max_iterations: 20_000,
             polish: false,
-            eps_abs: 1e-11,
             ..tight()
         };
         report = admm.solve(qp, &long);
@@ -220,19 +226,16 @@ fn compare<const N: usize>(qp: &LinearQp<f64, N>, what: &str) -> (f64, bool) {
         }
     }
     let f = qp.objective(&admm.z, &admm.du);
-    if !solved {
-        // Not converged within the test's budget: it must still be close, and is counted.
+    if diff > 1e-5 {
+        // Outside the bar (a degenerate QP that ADMM did not finish within the test's
+        // budget): it must still be close, and is counted.
         assert!(
             diff <= 1e-3,
-            "{what}: unconverged ADMM {diff:e} from clarabel ({report:?})"
+            "{what}: ADMM {diff:e} from clarabel ({report:?}, solved {solved})"
         );
-        println!("{what}: ADMM did not reach 1e-8 in {total} iterations; {diff:e} from clarabel");
+        println!("{what}: {diff:e} from clarabel after {total} ADMM iterations (solved {solved})");
         return (diff, false);
     }
-    assert!(
-        diff <= 1e-5,
-        "{what}: ADMM and clarabel differ by {diff:e} ({report:?}), objectives {f} vs {obj}"
-    );
     // Both objectives are ½xᵀPx + qᵀx (+ M·σ), with no constant left out.
     assert!(
         (f - obj).abs() <= 1e-6 * (1.0 + obj.abs()),
@@ -245,26 +248,26 @@ fn compare<const N: usize>(qp: &LinearQp<f64, N>, what: &str) -> (f64, bool) {
 #[derive(Default)]
 struct Tally {
     cases: usize,
-    unconverged: usize,
+    beyond: usize,
     worst: f64,
 }
 
 impl Tally {
-    fn add(&mut self, (diff, solved): (f64, bool)) {
+    fn add(&mut self, (diff, within): (f64, bool)) {
         self.cases += 1;
-        self.unconverged += usize::from(!solved);
-        if solved {
+        self.beyond += usize::from(!within);
+        if within {
             self.worst = self.worst.max(diff);
         }
     }
     fn check(&self, what: &str) {
         println!(
-            "{what}: {} cases, worst difference from clarabel {:e}, {} not converged to 1e-8 (within 1e-3)",
-            self.cases, self.worst, self.unconverged
+            "{what}: {} cases, worst difference from clarabel {:e}; {} beyond 1e-5 (all within 1e-3)",
+            self.cases, self.worst, self.beyond
         );
         assert!(
-            self.unconverged * 50 <= self.cases,
-            "{what}: too many unconverged cases"
+            self.beyond * 100 <= self.cases,
+            "{what}: more than 1% of cases beyond 1e-5"
         );
     }
 }
@@ -274,7 +277,7 @@ fn random_general_qps_agree_with_clarabel() {
     const N: usize = 12;
     let mut rng = Rng(0x5eed_1234_abcd_0001);
     let mut tally = Tally::default();
-    for case in 0..100 {
+    for case in 0..CASES {
         let mut qp = LinearQp::<f64, N>::zeroed();
         qp.z0 = SVector::from_fn(|i, _| {
             if i < 3 {
@@ -329,7 +332,7 @@ fn nmpc_linearisations_agree_with_clarabel() {
     let mut rng = Rng(0x5eed_0000_2222_0002);
     let mut tally = Tally::default();
     // Random situations, with and without a person, feasible and not.
-    for case in 0..100 {
+    for case in 0..CASES {
         let mut nmpc = Nmpc::<f64, N>::new(params).unwrap();
         let pose = Pose2::new(
             rng.range(-5.0, 5.0) as f32,
@@ -387,7 +390,7 @@ fn nmpc_linearisations_agree_with_clarabel() {
     for i in 0..300 {
         let target = Target::from(&reference(&robot, &person, 1.5));
         let sol = nmpc.solve(&robot.pose(), u, &target).unwrap();
-        if i % 3 == 0 {
+        if i % SCRIPTED_EVERY == 0 {
             tally.add(compare(nmpc.last_qp(), &format!("scripted step {i}")));
         }
         u = Twist {

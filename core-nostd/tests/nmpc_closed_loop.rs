@@ -226,11 +226,10 @@ fn keeps_the_largest_distance_the_bounds_allow_when_charged() {
             "charge ({}): minimum distance {min_d:.4} m, best achievable {best:.4} m, infeasible steps during the charge {infeasible_during_charge}/{charge_steps}",
             if f64_run { "f64" } else { "f32" }
         );
-        // The controller predicts the charge to go on past the horizon and starts to turn
-        // away (dodging the predicted path), which costs a little separation when the
-        // person in fact stops after 1 s: allow 3.5 cm below the optimum for this run.
+        // On `Infeasible` the controller backs straight off at the rate limit, which is
+        // the optimum here: it must keep the best achievable distance to the millimetre.
         assert!(
-            min_d >= best - 0.035,
+            min_d >= best - 1e-3,
             "kept {min_d}, the bounds allow {best}"
         );
         assert!(

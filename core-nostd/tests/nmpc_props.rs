@@ -227,3 +227,15 @@ fn a_robot_inside_the_standoff_backs_away_and_says_infeasible() {
     assert!((s.command.v - 0.2).abs() < 1e-4, "{:?}", s.command);
     assert!(s.inputs[10].v < -0.4, "backs away: {:?}", s.inputs[10]);
 }
+
+#[test]
+fn the_workspace_fits_the_microcontroller_budget() {
+    // Core + bridge state and stack must fit 64 KiB on the Cortex-M7; the controller's
+    // share at the default horizon in f32 is kept under 24 KiB (the solution returned
+    // by value is counted separately).
+    let ws = core::mem::size_of::<Nmpc<f32, 40>>();
+    let sol = core::mem::size_of::<subtrack_core::nmpc::Solution<f32, 40>>();
+    println!("Nmpc<f32, 40>: {ws} bytes; Solution<f32, 40>: {sol} bytes");
+    assert!(ws <= 24 * 1024, "{ws}");
+    assert!(sol <= 1024, "{sol}");
+}

@@ -15,7 +15,11 @@
 pub mod model;
 pub mod qp;
 
-use nalgebra::{RealField, SVector};
+use nalgebra::SVector;
+
+/// The scalar trait the controller is generic over (`f32` on the MCU, `f64` on a host),
+/// re-exported so callers need no direct nalgebra dependency.
+pub use nalgebra::RealField;
 
 use crate::error::{CoreError, finite};
 use crate::reference::{PersonPrediction, Reference};
@@ -66,7 +70,8 @@ pub struct NmpcParams {
     /// Whether the goal moves with the person's predicted velocity over the horizon
     /// (default true), so the robot follows without lag.
     pub goal_follows_person: bool,
-    /// Most SQP iterations per solve (default 2; 1 is the classic real-time iteration).
+    /// Most SQP iterations per solve (default 1, the real-time iteration: one QP per
+    /// cycle, the warm start carrying the convergence across cycles).
     pub max_sqp_iterations: u32,
     /// The SQP stops when no planned input moves by more than this (default 1e-3).
     pub sqp_tolerance: f32,
@@ -93,7 +98,7 @@ impl Default for NmpcParams {
             standoff_margin: 0.05,
             standoff_penalty: 200.0,
             goal_follows_person: true,
-            max_sqp_iterations: 2,
+            max_sqp_iterations: 1,
             sqp_tolerance: 1e-3,
             qp: QpSettings::default(),
         }
@@ -156,12 +161,15 @@ impl NmpcParams {
         }
         positive(q.eps_abs, "qp.eps_abs")?;
         non_negative(q.eps_rel, "qp.eps_rel")?;
+        positive(q.eps_standoff, "qp.eps_standoff")?;
         if !(finite(q.alpha, "qp.alpha")? > 0.0 && q.alpha < 2.0) {
             return Err(CoreError::InvalidParameter("qp.alpha"));
         }
         positive(q.rho, "qp.rho")?;
         positive(q.rho_min, "qp.rho_min")?;
         positive(q.rho_max, "qp.rho_max")?;
+        positive(q.standoff_rho_scale, "qp.standoff_rho_scale")?;
+        positive(q.polish_weight, "qp.polish_weight")?;
         if q.rho_min > q.rho_max {
             return Err(CoreError::InvalidParameter("qp.rho_max"));
         }
@@ -477,7 +485,7 @@ impl<T: RealField + Copy, const N: usize> Nmpc<T, N> {
     /// The safe fallback plan: brake (or back off from a close person ahead) and stop
     /// turning, within the rate limits.
     fn fallback(&mut self, z0: &StateVec<T>, has_person: bool, standoff: T) {
-        let (lo, hi, rate) = self.input_bounds();
+        let (lo, hi, _) = self.input_bounds();
         let mut v_goal = T::zero();
         if has_person {
             let o = self.person[0];
@@ -491,6 +499,12 @@ impl<T: RealField + Copy, const N: usize> Nmpc<T, N> {
                 v_goal = hi[0];
             }
         }
+        self.escape(z0, v_goal);
+    }
+
+    /// The straight escape plan: v towards `v_goal` and ω towards 0 at the rate limits.
+    fn escape(&mut self, z0: &StateVec<T>, v_goal: T) {
+        let (_, _, rate) = self.input_bounds();
         let mut prev = InputVec::new(z0[3], z0[4]);
         for k in 0..N {
             let v = clampt(v_goal, prev[0] - rate[0], prev[0] + rate[0]);
@@ -602,9 +616,27 @@ impl<T: RealField + Copy, const N: usize> Nmpc<T, N> {
         } else {
             self.warm = Some(self.ubar);
         }
-        let (min_distance, max_violation) = self.distances(has_person, standoff);
+        let (mut min_distance, mut max_violation) = self.distances(has_person, standoff);
         if status != SolveStatus::NumericalError && max_violation > cst(1e-3) {
+            // No admissible plan keeps the standoff: the safest admissible command is to
+            // back straight off (forward off when the person comes from behind) at the
+            // full rate limit, ω to zero. Against a person charging along the robot's
+            // axis that is the escape that keeps the largest distance (docs/nmpc.md).
             status = SolveStatus::Infeasible;
+            let k = (0..N)
+                .find(|&k| {
+                    let dx = self.zbar[k][0] - self.person[k][0];
+                    let dy = self.zbar[k][1] - self.person[k][1];
+                    (dx * dx + dy * dy).sqrt() < standoff
+                })
+                .unwrap_or(0);
+            let (s, c) = z0[2].sin_cos();
+            let ahead = (self.person[k][0] - z0[0]) * c + (self.person[k][1] - z0[1]) * s;
+            let (lo, hi, _) = self.input_bounds();
+            self.escape(&z0, if ahead >= T::zero() { lo[0] } else { hi[0] });
+            cost = self.objective();
+            self.warm = Some(self.ubar);
+            (min_distance, max_violation) = self.distances(has_person, standoff);
         }
         let ox: T = cst(origin.x);
         let oy: T = cst(origin.y);

@@ -32,9 +32,12 @@ pub const NC: usize = 5;
 pub struct LinearQp<T: RealField + Copy, const N: usize> {
     /// The initial state `z₀` (fixed).
     pub z0: StateVec<T>,
-    /// State Jacobians `Aₖ` of step k.
+    /// State Jacobians `Aₖ` of step k. Structure the solver relies on: `A = I` except
+    /// the block of rows 0..3 and columns 2..5 (how x, y, yaw depend on yaw, v, ω),
+    /// which is free (its diagonal entry included).
     pub a: [MatA<T>; N],
-    /// Decision Jacobians `Bₖ` of step k.
+    /// Decision Jacobians `Bₖ` of step k. Structure: rows 0..3 free, rows 3..5 the
+    /// identity (the inputs are the last inputs plus the decisions).
     pub b: [MatB<T>; N],
     /// Affine terms `cₖ` of step k.
     pub c: [StateVec<T>; N],
@@ -118,6 +121,9 @@ pub struct QpSettings {
     pub eps_abs: f32,
     /// Relative tolerance on the primal and dual residuals.
     pub eps_rel: f32,
+    /// Absolute tolerance on the standoff rows' primal residual, metres: tighter than
+    /// the rest, since a loose standoff row is a plan that grazes the person.
+    pub eps_standoff: f32,
     /// Over-relaxation α ∈ (0, 2).
     pub alpha: f32,
     /// Initial penalty parameter ρ.
@@ -126,6 +132,9 @@ pub struct QpSettings {
     pub rho_min: f32,
     /// Largest ρ adaptation may choose.
     pub rho_max: f32,
+    /// ρ of the standoff rows relative to the others (tighter rows converge faster with
+    /// a larger ρ, as in OSQP).
+    pub standoff_rho_scale: f32,
     /// Whether to polish: guess the active set from the ADMM iterate, solve the
     /// equality-constrained QP on it (one more factorisation and `polish_refinements + 1`
     /// sweeps) and keep the result only if it is feasible with multipliers of the right
@@ -142,15 +151,17 @@ pub struct QpSettings {
 impl Default for QpSettings {
     fn default() -> Self {
         Self {
-            max_iterations: 60,
+            max_iterations: 40,
             check_every: 5,
             adapt_every: 20,
-            eps_abs: 1e-4,
-            eps_rel: 1e-3,
+            eps_abs: 1e-3,
+            eps_rel: 3e-3,
+            eps_standoff: 1e-3,
             alpha: 1.6,
-            rho: 2.0,
+            rho: 10.0,
             rho_min: 1e-3,
             rho_max: 200.0,
+            standoff_rho_scale: 30.0,
             polish: false,
             polish_weight: 1e6,
             polish_refinements: 4,
@@ -352,6 +363,13 @@ impl<T: RealField + Copy, const N: usize> Admm<T, N> {
         p.iter().all(|x| x.is_finite())
     }
 
+    /// The ADMM weight of every row: ρ, times the scale on the standoff rows.
+    fn set_weights(&mut self, settings: &QpSettings) {
+        let scale: T = cst(settings.standoff_rho_scale);
+        let rho = self.rho;
+        self.weight = [[rho, rho, rho, rho, rho * scale]; N];
+    }
+
     /// One x step: backward sweep of the linear terms, then forward rollout.
     fn x_step(&mut self, qp: &LinearQp<T, N>) {
         let weight = &self.weight;
@@ -375,17 +393,59 @@ impl<T: RealField + Copy, const N: usize> Admm<T, N> {
                 -(w[0] * self.v[k][0] - self.y[k][0]),
                 -(w[1] * self.v[k][1] - self.y[k][1]),
             );
-            let h = qp.b[k].transpose() * s + r;
+            // The products with A and B use their structure (see [`LinearQp`]).
+            let b = &qp.b[k];
+            let h = InputVec::<T>::new(
+                b[(0, 0)] * s[0] + b[(1, 0)] * s[1] + b[(2, 0)] * s[2] + s[3] + r[0],
+                b[(0, 1)] * s[0] + b[(1, 1)] * s[1] + b[(2, 1)] * s[2] + s[4] + r[1],
+            );
             self.feed[k] = self.hinv[k] * h;
             if k > 0 {
-                p = q_lin(k - 1, &self.v[k - 1], &self.y[k - 1]) + qp.a[k].transpose() * s
-                    - self.gain[k].transpose() * h;
+                let a = &qp.a[k];
+                let g = &self.gain[k];
+                let mut next = q_lin(k - 1, &self.v[k - 1], &self.y[k - 1]);
+                for j in 0..NX {
+                    // Column j of A: e_j for j < 2; rows 0..3 plus (j ≥ 3) the identity row.
+                    let mut acc = -g[(0, j)] * h[0] - g[(1, j)] * h[1];
+                    if j < 2 {
+                        acc += s[j];
+                    } else {
+                        acc += a[(0, j)] * s[0] + a[(1, j)] * s[1] + a[(2, j)] * s[2];
+                        if j >= 3 {
+                            acc += s[j];
+                        }
+                    }
+                    next[j] += acc;
+                }
+                p = next;
             }
         }
         let mut z = qp.z0;
         for k in 0..N {
-            let du = -(self.gain[k] * z) - self.feed[k];
-            z = qp.a[k] * z + qp.b[k] * du + qp.c[k];
+            let g = &self.gain[k];
+            let f = &self.feed[k];
+            let mut du = InputVec::<T>::new(-f[0], -f[1]);
+            for j in 0..NX {
+                du[0] -= g[(0, j)] * z[j];
+                du[1] -= g[(1, j)] * z[j];
+            }
+            let a = &qp.a[k];
+            let b = &qp.b[k];
+            let c = &qp.c[k];
+            let mut next = StateVec::<T>::zeros();
+            for i in 0..3 {
+                let own = if i < 2 { z[i] } else { T::zero() };
+                next[i] = own
+                    + a[(i, 2)] * z[2]
+                    + a[(i, 3)] * z[3]
+                    + a[(i, 4)] * z[4]
+                    + b[(i, 0)] * du[0]
+                    + b[(i, 1)] * du[1]
+                    + c[i];
+            }
+            next[3] = z[3] + du[0] + c[3];
+            next[4] = z[4] + du[1] + c[4];
+            z = next;
             self.du[k] = du;
             self.z[k] = z;
         }
@@ -556,7 +616,7 @@ impl<T: RealField + Copy, const N: usize> Admm<T, N> {
         } else {
             (self.z, self.du, self.v, self.y) = saved;
         }
-        self.weight = [[self.rho; NC]; N];
+        self.set_weights(settings);
         ok
     }
 
@@ -566,7 +626,7 @@ impl<T: RealField + Copy, const N: usize> Admm<T, N> {
         let rho_min: T = cst(settings.rho_min);
         let rho_max: T = cst(settings.rho_max);
         self.rho = clampt(cst(settings.rho), rho_min, rho_max);
-        self.weight = [[self.rho; NC]; N];
+        self.set_weights(settings);
         let mut report = QpReport {
             status: QpStatus::IterationLimit,
             iterations: 0,
@@ -583,16 +643,23 @@ impl<T: RealField + Copy, const N: usize> Admm<T, N> {
         let check_every = settings.check_every.max(1);
         let eps_abs: T = cst(settings.eps_abs);
         let eps_rel: T = cst(settings.eps_rel);
+        let eps_standoff: T = cst(settings.eps_standoff);
         // Scale of the cost's linear terms: normalises the dual residual for ρ adaptation
         // when no constraint is active (all multipliers zero).
         let mut q_scale = T::zero();
         for k in 0..N {
             q_scale = q_scale.max(qp.q_lin[k].amax());
         }
+        let mut inv = [T::one() / self.rho; NC];
         for it in 1..=settings.max_iterations {
+            // Every step has the same weights: 1/ρ per row, refreshed after adaptation.
+            for i in 0..NC {
+                inv[i] = T::one() / self.weight[0][i];
+            }
             self.x_step(qp);
             let rho = self.rho;
             let mut rp = T::zero();
+            let mut rp_standoff = T::zero();
             let mut rd = T::zero();
             let mut norm_cx = T::zero();
             let mut norm_y = T::zero();
@@ -601,16 +668,19 @@ impl<T: RealField + Copy, const N: usize> Admm<T, N> {
                 for i in 0..NC {
                     let old = self.v[k][i];
                     let relaxed = alpha * c[i] + (T::one() - alpha) * old;
-                    let new = Self::prox(qp, relaxed + self.y[k][i] / rho, i, k, rho);
-                    self.y[k][i] += rho * (relaxed - new);
+                    let rho_i = self.weight[k][i];
+                    let new = Self::prox(qp, relaxed + self.y[k][i] * inv[i], i, k, rho_i);
+                    self.y[k][i] += rho_i * (relaxed - new);
                     self.v[k][i] = new;
                     rp = rp.max((c[i] - new).abs());
-                    rd = rd.max((new - old).abs());
+                    if i == 4 {
+                        rp_standoff = rp_standoff.max((c[i] - new).abs());
+                    }
+                    rd = rd.max(rho_i * (new - old).abs());
                     norm_cx = norm_cx.max(c[i].abs()).max(new.abs());
                     norm_y = norm_y.max(self.y[k][i].abs());
                 }
             }
-            rd *= rho;
             report.iterations = it;
             report.primal_residual = rp;
             report.dual_residual = rd;
@@ -621,7 +691,10 @@ impl<T: RealField + Copy, const N: usize> Admm<T, N> {
             if it % check_every != 0 {
                 continue;
             }
-            if rp <= eps_abs + eps_rel * norm_cx && rd <= eps_abs + eps_rel * norm_y {
+            if rp <= eps_abs + eps_rel * norm_cx
+                && rd <= eps_abs + eps_rel * norm_y
+                && rp_standoff <= eps_standoff
+            {
                 report.status = QpStatus::Solved;
                 return report;
             }
@@ -637,7 +710,7 @@ impl<T: RealField + Copy, const N: usize> Admm<T, N> {
                     let new_rho = clampt(rho * ratio, rho_min, rho_max);
                     if new_rho != rho {
                         self.rho = new_rho;
-                        self.weight = [[new_rho; NC]; N];
+                        self.set_weights(settings);
                         report.rho = new_rho;
                         report.factorizations += 1;
                         if !self.factor(qp) {

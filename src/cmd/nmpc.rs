@@ -1,0 +1,493 @@
+//! `subtrack nmpc --problem FILE.json`: solve one NMPC problem and print the plan as
+//! JSON — the tool for tuning the controller. The schema is in `docs/nmpc.md`.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+use serde::{Deserialize, Serialize};
+use subtrack_core::nmpc::{Nmpc, NmpcParams, RealField, Solution, SolveStatus, Target, Twist};
+use subtrack_core::reference::{
+    Case, Observation, PersonEstimate, PersonPrediction, ReferenceLogic, ReferenceParams,
+};
+use subtrack_core::{Point2, Point3, Pose2};
+
+/// Arguments of `subtrack nmpc`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The problem to solve (JSON; see docs/nmpc.md).
+    #[arg(long, value_name = "FILE")]
+    problem: PathBuf,
+    /// Solve this many times from the same cold start and report the fastest time.
+    #[arg(long, default_value_t = 1)]
+    repeat: u32,
+}
+
+/// The horizons the command can solve (the horizon is a compile-time size of the core).
+const HORIZONS: [usize; 3] = [20, 40, 60];
+
+#[derive(Debug, Clone, Copy, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+struct PoseJson {
+    x: f32,
+    y: f32,
+    yaw: f32,
+}
+
+#[derive(Debug, Clone, Copy, Deserialize, Serialize, Default)]
+#[serde(deny_unknown_fields)]
+struct XyJson {
+    x: f32,
+    y: f32,
+}
+
+#[derive(Debug, Clone, Copy, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+struct TwistJson {
+    v: f32,
+    omega: f32,
+}
+
+/// One observed person position, for a trajectory.
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SampleJson {
+    /// Seconds, relative to now (≤ 0 for the past).
+    t: f32,
+    x: f32,
+    y: f32,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PersonJson {
+    position: Option<XyJson>,
+    velocity: Option<XyJson>,
+    /// Past positions; position and velocity come from a least-squares line through them.
+    trajectory: Option<Vec<SampleJson>>,
+}
+
+/// The four-case inputs: what the sensors saw this cycle, as the reference logic takes it.
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "snake_case")]
+enum ObservationJson {
+    Both { x: f32, y: f32 },
+    CameraOnly { bearing: f32 },
+    LidarOnly { x: f32, y: f32 },
+    None,
+}
+
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct TrackJson {
+    position: XyJson,
+    #[serde(default)]
+    velocity: XyJson,
+    #[serde(default)]
+    coasting: bool,
+}
+
+/// Every field of `NmpcParams`, optional; absent ones keep their defaults.
+#[derive(Debug, Clone, Copy, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+struct ParamsJson {
+    w_position: Option<f32>,
+    w_heading: Option<f32>,
+    w_terminal: Option<f32>,
+    w_v: Option<f32>,
+    w_omega: Option<f32>,
+    w_dv: Option<f32>,
+    w_domega: Option<f32>,
+    v_min: Option<f32>,
+    v_max: Option<f32>,
+    omega_max: Option<f32>,
+    dv_max: Option<f32>,
+    domega_max: Option<f32>,
+    standoff_margin: Option<f32>,
+    standoff_penalty: Option<f32>,
+    goal_follows_person: Option<bool>,
+    max_sqp_iterations: Option<u32>,
+    sqp_tolerance: Option<f32>,
+    qp_max_iterations: Option<u32>,
+    qp_rho: Option<f32>,
+    qp_eps_abs: Option<f32>,
+    qp_eps_rel: Option<f32>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Problem {
+    #[serde(default = "default_horizon")]
+    horizon: usize,
+    #[serde(default = "default_dt")]
+    dt: f32,
+    #[serde(default = "default_scalar")]
+    scalar: String,
+    state: PoseJson,
+    #[serde(default)]
+    previous_input: TwistJson,
+    goal: Option<PoseJson>,
+    #[serde(default)]
+    goal_velocity: XyJson,
+    observation: Option<ObservationJson>,
+    track: Option<TrackJson>,
+    person: Option<PersonJson>,
+    #[serde(default = "default_standoff")]
+    standoff: f32,
+    #[serde(default)]
+    params: ParamsJson,
+}
+
+fn default_horizon() -> usize {
+    40
+}
+fn default_dt() -> f32 {
+    0.05
+}
+fn default_scalar() -> String {
+    "f64".into()
+}
+fn default_standoff() -> f32 {
+    1.5
+}
+
+#[derive(Debug, Serialize)]
+struct TwistOut {
+    v: f64,
+    omega: f64,
+}
+
+#[derive(Debug, Serialize)]
+struct StateOut {
+    t: f64,
+    x: f64,
+    y: f64,
+    yaw: f64,
+}
+
+#[derive(Debug, Serialize)]
+struct ReferenceOut {
+    case: &'static str,
+    predicted: bool,
+    goal: PoseJson,
+}
+
+#[derive(Debug, Serialize)]
+struct Output {
+    status: &'static str,
+    horizon: usize,
+    dt: f32,
+    scalar: String,
+    sqp_iterations: u32,
+    qp_iterations: u32,
+    cost: f64,
+    min_distance: Option<f64>,
+    max_violation: f64,
+    solve_time_us: f64,
+    command: TwistOut,
+    inputs: Vec<TwistOut>,
+    states: Vec<StateOut>,
+    reference: Option<ReferenceOut>,
+    person: Option<XyJson>,
+    person_velocity: Option<XyJson>,
+}
+
+fn params(p: &Problem) -> NmpcParams {
+    let mut n = NmpcParams {
+        dt: p.dt,
+        ..NmpcParams::default()
+    };
+    let j = &p.params;
+    macro_rules! set {
+        ($($field:ident),*) => { $( if let Some(v) = j.$field { n.$field = v; } )* };
+    }
+    set!(
+        w_position,
+        w_heading,
+        w_terminal,
+        w_v,
+        w_omega,
+        w_dv,
+        w_domega,
+        v_min,
+        v_max,
+        omega_max,
+        dv_max,
+        domega_max,
+        standoff_margin,
+        standoff_penalty,
+        goal_follows_person,
+        max_sqp_iterations,
+        sqp_tolerance
+    );
+    if let Some(v) = j.qp_max_iterations {
+        n.qp.max_iterations = v;
+    }
+    if let Some(v) = j.qp_rho {
+        n.qp.rho = v;
+    }
+    if let Some(v) = j.qp_eps_abs {
+        n.qp.eps_abs = v;
+    }
+    if let Some(v) = j.qp_eps_rel {
+        n.qp.eps_rel = v;
+    }
+    n
+}
+
+/// Position now and velocity of a person from a trajectory: a least-squares line.
+fn fit(samples: &[SampleJson]) -> anyhow::Result<PersonPrediction> {
+    let Some(last) = samples.iter().max_by(|a, b| a.t.total_cmp(&b.t)) else {
+        bail!("person.trajectory is empty");
+    };
+    if samples.len() == 1 {
+        return Ok(PersonPrediction {
+            position: Point2::new(last.x, last.y),
+            velocity: Point2::default(),
+        });
+    }
+    let n = samples.len() as f64;
+    let mt = samples.iter().map(|s| s.t as f64).sum::<f64>() / n;
+    let mx = samples.iter().map(|s| s.x as f64).sum::<f64>() / n;
+    let my = samples.iter().map(|s| s.y as f64).sum::<f64>() / n;
+    let stt: f64 = samples.iter().map(|s| (s.t as f64 - mt).powi(2)).sum();
+    if stt <= 0.0 {
+        bail!("person.trajectory needs samples at two or more distinct times");
+    }
+    let vx = samples
+        .iter()
+        .map(|s| (s.t as f64 - mt) * (s.x as f64 - mx))
+        .sum::<f64>()
+        / stt;
+    let vy = samples
+        .iter()
+        .map(|s| (s.t as f64 - mt) * (s.y as f64 - my))
+        .sum::<f64>()
+        / stt;
+    // Position at t = 0 ("now"), on the fitted line.
+    let x = mx - vx * mt;
+    let y = my - vy * mt;
+    Ok(PersonPrediction {
+        position: Point2::new(x as f32, y as f32),
+        velocity: Point2::new(vx as f32, vy as f32),
+    })
+}
+
+fn person(p: &Problem) -> anyhow::Result<Option<PersonPrediction>> {
+    let Some(j) = &p.person else { return Ok(None) };
+    match (&j.trajectory, j.position) {
+        (Some(_), Some(_)) => {
+            bail!("person: give either position (+ velocity) or trajectory, not both")
+        }
+        (Some(t), None) => {
+            if j.velocity.is_some() {
+                bail!("person: velocity comes from the trajectory; leave it out");
+            }
+            fit(t).map(Some)
+        }
+        (None, Some(pos)) => Ok(Some(PersonPrediction {
+            position: Point2::new(pos.x, pos.y),
+            velocity: j
+                .velocity
+                .map_or(Point2::default(), |v| Point2::new(v.x, v.y)),
+        })),
+        (None, None) => bail!("person: needs position (+ velocity) or trajectory"),
+    }
+}
+
+fn case_name(c: Case) -> &'static str {
+    match c {
+        Case::Both => "both",
+        Case::CameraOnly => "camera_only",
+        Case::LidarOnly => "lidar_only",
+        Case::Hold => "hold",
+    }
+}
+
+/// The target, and the reference that produced it when the four-case inputs were given.
+fn target(p: &Problem, robot: &Pose2) -> anyhow::Result<(Target, Option<ReferenceOut>)> {
+    let person = person(p)?;
+    match (p.goal, p.observation) {
+        (Some(_), Some(_)) => {
+            bail!("give either goal or observation (the four-case inputs), not both")
+        }
+        (None, None) => bail!("needs a goal, or an observation for the four-case reference logic"),
+        (Some(g), None) => Ok((
+            Target {
+                goal: Pose2::new(g.x, g.y, g.yaw),
+                goal_velocity: Point2::new(p.goal_velocity.x, p.goal_velocity.y),
+                person,
+                standoff: p.standoff,
+            },
+            None,
+        )),
+        (None, Some(obs)) => {
+            if person.is_some() {
+                bail!(
+                    "with an observation, the person comes from it and from track; leave person out"
+                );
+            }
+            let obs = match obs {
+                ObservationJson::Both { x, y } => Observation::Both {
+                    person: Point3::new(x, y, 0.0),
+                },
+                ObservationJson::CameraOnly { bearing } => Observation::CameraOnly { bearing },
+                ObservationJson::LidarOnly { x, y } => Observation::LidarOnly {
+                    person: Point3::new(x, y, 0.0),
+                },
+                ObservationJson::None => Observation::None,
+            };
+            let track = p.track.map(|t| PersonEstimate {
+                position: Point2::new(t.position.x, t.position.y),
+                velocity: Point2::new(t.velocity.x, t.velocity.y),
+                coasting: t.coasting,
+            });
+            let mut logic = ReferenceLogic::new(ReferenceParams {
+                standoff: p.standoff,
+                ..ReferenceParams::default()
+            })
+            .context("reference parameters")?;
+            let r = logic
+                .update(robot, &obs, track.as_ref())
+                .context("reference logic")?;
+            let out = ReferenceOut {
+                case: case_name(r.case),
+                predicted: r.predicted,
+                goal: PoseJson {
+                    x: r.goal.x,
+                    y: r.goal.y,
+                    yaw: r.goal.yaw,
+                },
+            };
+            Ok((Target::from(&r), Some(out)))
+        }
+    }
+}
+
+fn status_name(s: SolveStatus) -> &'static str {
+    match s {
+        SolveStatus::Converged => "converged",
+        SolveStatus::IterationLimit => "iteration_limit",
+        SolveStatus::Infeasible => "infeasible",
+        SolveStatus::NumericalError => "numerical_error",
+    }
+}
+
+/// Solves with horizon `H` in scalar `T`, `repeat` times from a cold start.
+fn solve<T, const H: usize>(
+    params: NmpcParams,
+    pose: &Pose2,
+    u: Twist<f32>,
+    target: &Target,
+    repeat: u32,
+) -> anyhow::Result<(Solution<T, H>, f64)>
+where
+    T: RealField + Copy + Into<f64>,
+{
+    let mut best = f64::INFINITY;
+    let mut last = None;
+    for _ in 0..repeat.max(1) {
+        let mut nmpc = Nmpc::<T, H>::new(params).context("NMPC parameters")?;
+        let start = Instant::now();
+        let sol = nmpc.solve(pose, u, target).context("NMPC inputs")?;
+        best = best.min(start.elapsed().as_secs_f64() * 1e6);
+        last = Some(sol);
+    }
+    let Some(sol) = last else {
+        bail!("no solve ran")
+    };
+    Ok((sol, best))
+}
+
+fn output<T: Into<f64> + Copy, const H: usize>(
+    sol: &Solution<T, H>,
+    time_us: f64,
+    p: &Problem,
+) -> Output {
+    let dt = p.dt as f64;
+    let md: f64 = sol.min_distance.into();
+    Output {
+        status: status_name(sol.status),
+        horizon: H,
+        dt: p.dt,
+        scalar: p.scalar.clone(),
+        sqp_iterations: sol.sqp_iterations,
+        qp_iterations: sol.qp_iterations,
+        cost: sol.cost.into(),
+        min_distance: md.is_finite().then_some(md),
+        max_violation: sol.max_violation.into(),
+        solve_time_us: time_us,
+        command: TwistOut {
+            v: sol.command.v.into(),
+            omega: sol.command.omega.into(),
+        },
+        inputs: sol
+            .inputs
+            .iter()
+            .map(|i| TwistOut {
+                v: i.v.into(),
+                omega: i.omega.into(),
+            })
+            .collect(),
+        states: sol
+            .states
+            .iter()
+            .enumerate()
+            .map(|(k, s)| StateOut {
+                t: dt * (k + 1) as f64,
+                x: s.x.into(),
+                y: s.y.into(),
+                yaw: s.yaw.into(),
+            })
+            .collect(),
+        reference: None,
+        person: None,
+        person_velocity: None,
+    }
+}
+
+/// Runs `subtrack nmpc`.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let text = std::fs::read_to_string(&args.problem)
+        .with_context(|| format!("reading {}", args.problem.display()))?;
+    let problem: Problem = serde_json::from_str(&text)
+        .with_context(|| format!("parsing {}", args.problem.display()))?;
+    let pose = Pose2::new(problem.state.x, problem.state.y, problem.state.yaw);
+    let u = Twist {
+        v: problem.previous_input.v,
+        omega: problem.previous_input.omega,
+    };
+    let (target, reference) =
+        target(&problem, &pose).with_context(|| format!("in {}", args.problem.display()))?;
+    let params = params(&problem);
+    params.validate().context("NMPC parameters")?;
+    macro_rules! go {
+        ($t:ty, $h:literal) => {{
+            let (sol, us) = solve::<$t, $h>(params, &pose, u, &target, args.repeat)?;
+            output(&sol, us, &problem)
+        }};
+    }
+    let mut out = match (problem.scalar.as_str(), problem.horizon) {
+        ("f64", 20) => go!(f64, 20),
+        ("f64", 40) => go!(f64, 40),
+        ("f64", 60) => go!(f64, 60),
+        ("f32", 20) => go!(f32, 20),
+        ("f32", 40) => go!(f32, 40),
+        ("f32", 60) => go!(f32, 60),
+        ("f32" | "f64", h) => {
+            bail!("horizon {h} is not built in: choose one of {HORIZONS:?} steps")
+        }
+        (s, _) => bail!("scalar {s:?} is not supported: choose \"f32\" or \"f64\""),
+    };
+    out.reference = reference;
+    out.person = target.person.map(|p| XyJson {
+        x: p.position.x,
+        y: p.position.y,
+    });
+    out.person_velocity = target.person.map(|p| XyJson {
+        x: p.velocity.x,
+        y: p.velocity.y,
+    });
+    println!("{}", serde_json::to_string_pretty(&out)?);
+    Ok(())
+}
