@@ -159,10 +159,10 @@ fn clarabel_solve<const N: usize>(qp: &LinearQp<f64, N>) -> (Vec<[f64; NX]>, Vec
 }
 
 /// Cases per group: 100 in optimised builds (`cargo test --release`: 300 QPs in all),
-/// the first 20 in debug builds so that the debug test stays within CI's time.
-const CASES: usize = if cfg!(debug_assertions) { 20 } else { 100 };
+/// the first 10 in debug builds so that the debug test stays within CI's time.
+const CASES: usize = if cfg!(debug_assertions) { 10 } else { 100 };
 /// Every how many closed-loop steps a scripted QP is compared (100 of 300 in release).
-const SCRIPTED_EVERY: usize = if cfg!(debug_assertions) { 15 } else { 3 };
+const SCRIPTED_EVERY: usize = if cfg!(debug_assertions) { 30 } else { 3 };
 
 /// The most ADMM iterations any case needed (printed with the figures).
 static ITERATIONS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
