@@ -491,3 +491,65 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     println!("{}", serde_json::to_string_pretty(&out)?);
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+    use super::*;
+
+    fn parse(text: &str) -> Problem {
+        serde_json::from_str(text).unwrap()
+    }
+
+    #[test]
+    fn the_documented_examples_parse_and_solve() {
+        for text in [
+            include_str!("../../docs/examples/nmpc_follow.json"),
+            include_str!("../../docs/examples/nmpc_charge.json"),
+        ] {
+            let p = parse(text);
+            let pose = Pose2::new(p.state.x, p.state.y, p.state.yaw);
+            let (target, _) = target(&p, &pose).unwrap();
+            let (sol, _) =
+                solve::<f64, 40>(params(&p), &pose, Twist::default(), &target, 1).unwrap();
+            let out = output(&sol, 1.0, &p);
+            assert_eq!(out.inputs.len(), 40);
+            assert!(out.command.v.is_finite());
+        }
+    }
+
+    #[test]
+    fn a_trajectory_is_fitted_by_a_line() {
+        let s = [
+            SampleJson {
+                t: -0.2,
+                x: 2.3,
+                y: 1.0,
+            },
+            SampleJson {
+                t: -0.1,
+                x: 2.15,
+                y: 1.1,
+            },
+            SampleJson {
+                t: 0.0,
+                x: 2.0,
+                y: 1.2,
+            },
+        ];
+        let p = fit(&s).unwrap();
+        assert!((p.velocity.x + 1.5).abs() < 1e-4 && (p.velocity.y - 1.0).abs() < 1e-4);
+        assert!((p.position.x - 2.0).abs() < 1e-4 && (p.position.y - 1.2).abs() < 1e-4);
+        assert!(fit(&[]).is_err());
+    }
+
+    #[test]
+    fn contradictory_or_unknown_inputs_are_refused() {
+        let both =
+            r#"{"state":{"x":0,"y":0,"yaw":0},"goal":{"x":1,"y":0,"yaw":0},"observation":"none"}"#;
+        let p = parse(both);
+        assert!(target(&p, &Pose2::default()).is_err());
+        let unknown = r#"{"state":{"x":0,"y":0,"yaw":0},"goal":{"x":1,"y":0,"yaw":0},"speed":3}"#;
+        assert!(serde_json::from_str::<Problem>(unknown).is_err());
+    }
+}
