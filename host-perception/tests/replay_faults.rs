@@ -85,6 +85,29 @@ fn corrupt_chunk_stops_cleanly_with_a_valid_output() {
     assert!(s.stopped.is_some() || s.fault_count > 0, "{s}");
     assert!(s.cycles > 0);
     valid_topics(&out);
+    // In uncompressed chunks a flipped byte decodes fine; the chunk CRC catches it and
+    // no message of the damaged chunk reaches the node.
+    let log = fixture();
+    let mut w = mcap::WriteOptions::new()
+        .compression(None)
+        .chunk_size(Some(256 * 1024))
+        .create(Cursor::new(Vec::new()))
+        .unwrap();
+    for m in mcap::MessageStream::new(&log).unwrap() {
+        w.write(&m.unwrap()).unwrap();
+    }
+    w.finish().unwrap();
+    let mut plain = w.into_inner().into_inner();
+    let mid = plain.len() / 2;
+    plain[mid] ^= 0x01;
+    let (s, out) = replay(&plain);
+    let stop = s
+        .stopped
+        .clone()
+        .expect("a CRC mismatch must stop the replay");
+    assert!(stop.error.contains("CRC"), "{stop:?}");
+    assert!(s.cycles > 0 && s.fault_count == 0, "{s}");
+    valid_topics(&out);
     // Not an MCAP at all: nothing to replay, still a valid (empty) output.
     let (s, out) = replay(b"this is not an mcap file");
     assert!(s.stopped.is_some());

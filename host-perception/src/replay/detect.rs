@@ -70,7 +70,10 @@ pub fn detect_lidar<R: Read, W: Write>(
         inner: input,
         n: std::rc::Rc::clone(&count),
     };
-    for (index, item) in (0u64..).zip(mcap::io::MessageReader::new(source)) {
+    for (index, item) in (0u64..).zip(mcap::io::MessageReader::new_with_options(
+        source,
+        super::read_options(),
+    )) {
         let msg = match item {
             Ok(m) => m,
             Err(e) => {

@@ -242,6 +242,11 @@ impl std::fmt::Display for Summary {
     }
 }
 
+/// How logs are read: chunk CRCs (when the writer computed them) checked before use.
+pub(crate) fn read_options() -> mcap::sans_io::LinearReaderOptions {
+    mcap::sans_io::LinearReaderOptions::default().with_prevalidate_chunk_crcs(true)
+}
+
 /// A reader that counts the bytes it hands out.
 pub(crate) struct Counting<R> {
     pub(crate) inner: R,
@@ -335,11 +340,10 @@ pub fn replay_with<R: Read, W: Write + Seek, E: EventSource, C: Controller>(
         inner: input,
         n: Rc::clone(&count),
     };
-    // A truncated file lacks its end magic; read what is there and report the rest.
-    let reader = mcap::io::MessageReader::new_with_options(
-        source,
-        mcap::sans_io::LinearReaderOptions::default().with_skip_end_magic(false),
-    );
+    // Chunk CRCs are checked before any message of a chunk is used, so a corrupt chunk
+    // stops the replay instead of feeding damaged bytes to the decoders; a truncated file
+    // is read up to its last complete record and the rest reported.
+    let reader = mcap::io::MessageReader::new_with_options(source, read_options());
     let mut progress = Progress::new(config.progress, input_len);
     let mut cycles: Vec<CycleOutput> = Vec::new();
     let mut index = 0u64;
