@@ -13,7 +13,7 @@ use std::time::Duration;
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use subtrack_perception::events::detector::{Detector, DetectorConfig};
 use subtrack_perception::events::synth::{Edge, Marker, RowEdge, Scene, Source};
-use subtrack_perception::events::{Event, Geometry, evt3, header};
+use subtrack_perception::events::{Event, EventSink, Geometry, evt3, header};
 
 const G: Geometry = Geometry::IMX636;
 
@@ -74,6 +74,28 @@ fn real() -> Option<(Vec<Event>, Vec<u8>)> {
     Some((ev, body))
 }
 
+/// A sink that folds every event into a checksum: decoding with nothing stored, as when
+/// the detector consumes the events.
+#[derive(Default)]
+struct Checksum(u64);
+
+impl EventSink for Checksum {
+    #[inline(always)]
+    fn event(&mut self, e: Event) {
+        self.0 = self
+            .0
+            .wrapping_mul(31)
+            .wrapping_add(e.t ^ (u64::from(e.x) << 20) ^ (u64::from(e.y) << 40) ^ u64::from(e.p));
+    }
+}
+
+fn decode_checksum(bytes: &[u8]) -> u64 {
+    let mut d = evt3::Decoder::new(G);
+    let mut s = Checksum::default();
+    d.decode(bytes, &mut s).unwrap();
+    s.0
+}
+
 fn decode_fast(bytes: &[u8], out: &mut Vec<Event>) {
     out.clear();
     let mut d = evt3::Decoder::new(G);
@@ -101,7 +123,7 @@ fn detect_baseline(bytes: &[u8]) -> usize {
     det.windows.iter().map(Vec::len).sum()
 }
 
-fn benches<M: criterion::measurement::Measurement>(c: &mut Criterion<M>) {
+fn benches<M: criterion::measurement::Measurement>(c: &mut Criterion<M>, clock: &str) {
     let mut inputs = vec![
         ("uniform", synthetic("uniform", 300)),
         ("scene", synthetic("scene", 300)),
@@ -120,7 +142,7 @@ fn benches<M: criterion::measurement::Measurement>(c: &mut Criterion<M>) {
             bytes.len(),
             bytes.len() as f64 / ev.len() as f64
         );
-        let mut g = c.benchmark_group(format!("evt3_decode/{name}"));
+        let mut g = c.benchmark_group(format!("{clock}/evt3_decode/{name}"));
         g.throughput(Throughput::Elements(ev.len() as u64));
         let mut out = Vec::with_capacity(ev.len());
         decode_fast(bytes, &mut out);
@@ -129,15 +151,23 @@ fn benches<M: criterion::measurement::Measurement>(c: &mut Criterion<M>) {
             baseline::decode_evt3(bytes) == *ev,
             "baseline decoder disagrees"
         );
-        g.bench_function("fast", |b| {
+        let mut reference = Checksum::default();
+        for &e in ev.iter() {
+            reference.event(e);
+        }
+        assert_eq!(decode_checksum(bytes), reference.0);
+        g.bench_function("fast_into_vec", |b| {
             b.iter(|| decode_fast(black_box(bytes), &mut out))
+        });
+        g.bench_function("fast_no_store", |b| {
+            b.iter(|| decode_checksum(black_box(bytes)))
         });
         g.bench_function("baseline", |b| {
             b.iter(|| baseline::decode_evt3(black_box(bytes)))
         });
         g.finish();
 
-        let mut g = c.benchmark_group(format!("decode_filter_cluster/{name}"));
+        let mut g = c.benchmark_group(format!("{clock}/decode_filter_cluster/{name}"));
         g.throughput(Throughput::Elements(ev.len() as u64));
         let mut det = Detector::new(&DetectorConfig::new(G)).unwrap();
         g.bench_function("fast", |b| {
@@ -158,7 +188,7 @@ fn config() -> Criterion {
 criterion_group! {
     name = wall;
     config = config();
-    targets = benches
+    targets = benches_wall
 }
 
 criterion_group! {
@@ -168,7 +198,11 @@ criterion_group! {
 }
 
 fn benches_cpu(c: &mut Criterion<cputime::CpuTime>) {
-    benches(c);
+    benches(c, "cpu");
+}
+
+fn benches_wall(c: &mut Criterion) {
+    benches(c, "wall");
 }
 
 criterion_main!(cpu, wall);
