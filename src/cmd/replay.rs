@@ -57,10 +57,12 @@ pub fn lidar_params(cfg: &RobotConfig) -> LidarParams {
     }
 }
 
-/// The NMPC's parameters from the configuration (the rest at their defaults).
+/// The NMPC's parameters from the configuration: weights, bounds and step. The iteration
+/// caps stay at the controller's defaults (`nmpc.max_iterations` has no one counterpart:
+/// the controller caps SQP and ADMM iterations separately).
 pub fn nmpc_params(cfg: &RobotConfig) -> NmpcParams {
     let n = &cfg.nmpc;
-    let mut p = NmpcParams {
+    NmpcParams {
         dt: n.dt,
         w_position: n.w_position,
         w_heading: n.w_heading,
@@ -75,9 +77,7 @@ pub fn nmpc_params(cfg: &RobotConfig) -> NmpcParams {
         dv_max: n.dv_max,
         domega_max: n.domega_max,
         ..NmpcParams::default()
-    };
-    p.qp.max_iterations = n.max_iterations.max(1) * p.qp.check_every.max(1);
-    p
+    }
 }
 
 /// The replay's configuration from the robot configuration.
