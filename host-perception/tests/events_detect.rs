@@ -215,3 +215,32 @@ fn decoding_the_encoded_scene_gives_the_same_windows() {
     assert_eq!(direct, via);
     assert!(direct.iter().filter(|(_, c)| c.len() == 1).count() >= 3);
 }
+
+#[test]
+fn windows_stay_right_past_the_stamp_cycle() {
+    // 30 s = 300 windows: the per-pixel window stamps (1..=255) wrap and are reset once.
+    let g = Geometry::new(64, 64);
+    let m = Marker::new(30.3, 31.0, 10.0);
+    let (u, v) = m.truth(g);
+    let sc = Scene::new(g, 8)
+        .with(Source::Marker(m))
+        .with(Source::Noise(2_000.0));
+    let mut det = Detector::new(&DetectorConfig::new(g)).unwrap();
+    let mut ev = Vec::new();
+    let mut windows = Vec::new();
+    for s in 0..300u64 {
+        ev.clear();
+        sc.generate(s * 100_000, (s + 1) * 100_000, &mut ev);
+        det.push_slice(&ev, |w| windows.push((w.t_start, w.clusters.to_vec())));
+    }
+    assert!(windows.len() >= 298);
+    for (t, cl) in windows.iter().filter(|(t, _)| *t >= 300_000) {
+        assert_eq!(cl.len(), 1, "window {t}: {cl:?}");
+        let c = cl[0];
+        assert!(
+            (c.u - u).hypot(c.v - v) <= 0.5 && (c.freq_hz - 10.0).abs() <= 0.2,
+            "window {t}: {c:?}"
+        );
+    }
+    assert_eq!(det.stats().windows, windows.len() as u64);
+}
