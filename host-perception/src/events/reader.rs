@@ -214,6 +214,37 @@ mod tests {
     }
 
     #[test]
+    fn a_header_that_lies_about_the_geometry_is_caught_at_the_first_event_outside() {
+        let ev: Vec<Event> = (0..100u64)
+            .map(|i| Event {
+                t: 100 + i,
+                x: (i * 9) as u16,
+                y: 7,
+                p: 1,
+            })
+            .collect();
+        let mut bytes = evt3::Encoder::header(Geometry::GENX320);
+        let hlen = bytes.len() as u64;
+        bytes.extend(evt3::encode(&ev).unwrap());
+        let mut r = EventReader::new(&bytes[..]).unwrap();
+        assert_eq!(r.geometry(), Geometry::GENX320);
+        let mut out = Vec::new();
+        let e = r.read_all(&mut out).unwrap_err();
+        let Error::Decode(d) = e else { panic!("{e:?}") };
+        assert_eq!(
+            d.kind,
+            crate::events::DecodeErrorKind::OutOfGeometry {
+                x: 324,
+                y: 7,
+                width: 320,
+                height: 320
+            }
+        );
+        assert!(d.offset > hlen);
+        assert_eq!(out, ev[..36]);
+    }
+
+    #[test]
     fn headerless_needs_a_format() {
         assert!(EventReader::new(&[0u8, 0x80][..]).is_err());
         let r =
