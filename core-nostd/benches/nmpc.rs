@@ -503,10 +503,21 @@ fn closed_loop() {
         t64.push(best);
         iters.push(sol32.qp_iterations as f64);
         infeasible += usize::from(sol32.status == SolveStatus::Infeasible);
-        let s = Instant::now();
-        let (it, ok, failed) = open.solve(&ocp);
+        // OpEn likewise: three solves from the same warm start (its cache is reset by
+        // every solve, so they are identical), the fastest kept.
+        let (u_warm, y_warm) = (open.u.clone(), open.y.clone());
+        let mut best = f64::INFINITY;
+        let mut result = (0, false, false);
+        for _ in 0..3 {
+            open.u.clone_from(&u_warm);
+            open.y.clone_from(&y_warm);
+            let s = Instant::now();
+            result = open.solve(&ocp);
+            best = best.min(s.elapsed().as_secs_f64());
+        }
+        let (it, ok, failed) = result;
         open_failed += usize::from(failed);
-        topen.push(s.elapsed().as_secs_f64());
+        topen.push(best);
         open_iters.push(it as f64);
         open_unconverged += usize::from(!ok);
         let u32s: Vec<f64> = sol32
@@ -617,21 +628,53 @@ fn closed_loop() {
     println!("  closed-loop minimum distance to the person: {min_d:.3} m");
 }
 
+/// One warm solve per criterion iteration along a steady follow: after each solve the
+/// robot applies the command and the person walks on (0.75 m/s, gently curving); the
+/// run restarts every 400 steps so the statistics stay stationary.
 fn single_solves(c: &mut Criterion) {
-    let p = NmpcParams::default();
-    let pose = Pose2::new(0.0, 0.0, 0.1);
-    let u = Twist { v: 0.5, omega: 0.1 };
-    let tg = target(&[0.0, 0.0, 0.1], &[2.0, 0.5, 0.3, 0.75]);
-    let mut n32 = Nmpc::<f32, N>::new(p).unwrap();
-    let mut n64 = Nmpc::<f64, N>::new(p).unwrap();
-    n32.solve(&pose, u, &tg).unwrap();
-    n64.solve(&pose, u, &tg).unwrap();
-    c.bench_function("nmpc_f32_n40_warm", |b| {
-        b.iter(|| n32.solve(&pose, u, &tg).unwrap())
-    });
-    c.bench_function("nmpc_f64_n40_warm", |b| {
-        b.iter(|| n64.solve(&pose, u, &tg).unwrap())
-    });
+    fn follow<T: subtrack_core::nmpc::RealField + Copy + Into<f64>>(c: &mut Criterion, name: &str) {
+        let mut nmpc = Nmpc::<T, N>::new(NmpcParams::default()).unwrap();
+        let start = ([0.0f64, 0.0, 0.0], [1.6f64, 0.0, 0.0, 0.75]);
+        let (mut robot, mut person) = start;
+        let mut u = Twist {
+            v: 0.75f32,
+            omega: 0.0f32,
+        };
+        let mut step = 0usize;
+        c.bench_function(name, |b| {
+            b.iter(|| {
+                let pose = Pose2::new(
+                    robot[0] as f32,
+                    robot[1] as f32,
+                    wrap_angle(robot[2] as f32),
+                );
+                let sol = nmpc.solve(&pose, u, &target(&robot, &person)).unwrap();
+                let (v, w): (f64, f64) = (sol.command.v.into(), sol.command.omega.into());
+                u = Twist {
+                    v: v as f32,
+                    omega: w as f32,
+                };
+                robot[2] += 0.5 * w * DT;
+                robot[0] += v * DT * robot[2].cos();
+                robot[1] += v * DT * robot[2].sin();
+                robot[2] += 0.5 * w * DT;
+                person[0] += person[3] * DT * person[2].cos();
+                person[1] += person[3] * DT * person[2].sin();
+                person[2] += 0.2 * DT;
+                step += 1;
+                if step % 400 == 0 {
+                    (robot, person) = start;
+                    u = Twist {
+                        v: 0.75,
+                        omega: 0.0,
+                    };
+                    nmpc.reset();
+                }
+            })
+        });
+    }
+    follow::<f32>(c, "nmpc_f32_n40_follow_step");
+    follow::<f64>(c, "nmpc_f64_n40_follow_step");
 }
 
 fn main() {

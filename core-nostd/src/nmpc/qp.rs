@@ -224,6 +224,26 @@ pub struct Admm<T: RealField + Copy, const N: usize> {
     pub polish_failure: Option<(usize, usize, u8)>,
 }
 
+/// `M A` for an `A` with the structure of [`LinearQp::a`]: the identity except the block
+/// of rows 0..3 and columns 2..5 (55 multiplications for 5 rows instead of 125).
+#[inline]
+fn mul_a<T: RealField + Copy, const R: usize>(
+    m: &SMatrix<T, R, NX>,
+    a: &MatA<T>,
+) -> SMatrix<T, R, NX> {
+    let mut out = *m;
+    for j in 2..NX {
+        for r in 0..R {
+            let mut acc = m[(r, 0)] * a[(0, j)] + m[(r, 1)] * a[(1, j)] + m[(r, 2)] * a[(2, j)];
+            if j >= 3 {
+                acc += m[(r, j)];
+            }
+            out[(r, j)] = acc;
+        }
+    }
+    out
+}
+
 #[inline]
 fn clampt<T: RealField + Copy>(x: T, lo: T, hi: T) -> T {
     if x < lo {
@@ -350,13 +370,16 @@ impl<T: RealField + Copy, const N: usize> Admm<T, N> {
                 return false;
             }
             let inv = SMatrix::<T, NU, NU>::new(h[(1, 1)], -h[(0, 1)], -h[(1, 0)], h[(0, 0)]) / det;
-            let g = pb.transpose() * a;
+            let g = mul_a(&pb.transpose(), a);
             let gain = inv * g;
             self.hinv[k] = inv;
             self.gain[k] = gain;
             self.pc[k] = p * qp.c[k];
             if k > 0 {
-                let next = q_tilde(k - 1) + a.transpose() * p * a - g.transpose() * gain;
+                // Aᵀ P A as (Pᵀ... ) two structured products: M = P A, then Aᵀ M = (Mᵀ A)ᵀ.
+                let pa = mul_a(&p, a);
+                let next =
+                    q_tilde(k - 1) + mul_a(&pa.transpose(), a).transpose() - g.transpose() * gain;
                 p = (next + next.transpose()) * half;
             }
         }
@@ -658,6 +681,8 @@ impl<T: RealField + Copy, const N: usize> Admm<T, N> {
             }
             self.x_step(qp);
             let rho = self.rho;
+            // Residuals only where they are checked (and at the last iteration).
+            let check = it % check_every == 0 || it == settings.max_iterations;
             let mut rp = T::zero();
             let mut rp_standoff = T::zero();
             let mut rd = T::zero();
@@ -672,16 +697,21 @@ impl<T: RealField + Copy, const N: usize> Admm<T, N> {
                     let new = Self::prox(qp, relaxed + self.y[k][i] * inv[i], i, k, rho_i);
                     self.y[k][i] += rho_i * (relaxed - new);
                     self.v[k][i] = new;
-                    rp = rp.max((c[i] - new).abs());
-                    if i == 4 {
-                        rp_standoff = rp_standoff.max((c[i] - new).abs());
+                    if check {
+                        rp = rp.max((c[i] - new).abs());
+                        if i == 4 {
+                            rp_standoff = rp_standoff.max((c[i] - new).abs());
+                        }
+                        rd = rd.max(rho_i * (new - old).abs());
+                        norm_cx = norm_cx.max(c[i].abs()).max(new.abs());
+                        norm_y = norm_y.max(self.y[k][i].abs());
                     }
-                    rd = rd.max(rho_i * (new - old).abs());
-                    norm_cx = norm_cx.max(c[i].abs()).max(new.abs());
-                    norm_y = norm_y.max(self.y[k][i].abs());
                 }
             }
             report.iterations = it;
+            if !check {
+                continue;
+            }
             report.primal_residual = rp;
             report.dual_residual = rd;
             if !(rp.is_finite() && rd.is_finite()) {
