@@ -1,18 +1,12 @@
-// NOTE FROM THE LEAD (remove this comment when handled): `subtrack_core::follow::Follower`
-// (committed in c709f1c, core-nostd/src/follow.rs) now runs pairing -> world frame -> track ->
-// four-case reference -> NMPC in one call, and the Cortex-M7 firmware image runs exactly it.
-// To keep ONE code path, please make this node call `Follower::step` for the per-cycle core
-// logic (your LiDAR grouping of the two vest bands can stay a pre-step that produces the
-// LidarCentroids it is given); if Follower lacks something you need, say so in your report
-// and keep your version, but do not maintain a second copy of the selection logic silently.
 //! The fusion node: one code path for replay, simulation and the live robot.
 //!
 //! Fed timestamped messages (event packets, point clouds, odometry) in any
 //! interleaving, it matches each LiDAR scan with the event window nearest it in time
 //! (the event stream may lead or lag the scans by up to one scan), clusters the scan's
-//! bright points (K-means with `m = n + 1`, or by radius), pairs event and LiDAR
-//! clusters by bearing, groups the paired LiDAR clusters into a person, updates the
-//! track, chooses one of the four reference cases and calls the controller. Each
+//! bright points (K-means with `m = n + 1`, or by radius), and hands both cluster lists
+//! to the core's [`Tracker`] — pairing by bearing, grouping of paired LiDAR clusters into
+//! one person, track, the four reference cases: the same code the firmware image runs —
+//! then calls the controller. Each
 //! cycle's results come out as a [`CycleOutput`], plain data the caller logs, draws
 //! or sends to the robot.
 //!
@@ -32,12 +26,11 @@ pub use events::{EventParams, PacketDetector};
 use crate::lidar::{self, CloudError, Cluster, FilterStats, KeptPoint, LidarDetector, LidarParams};
 use crate::ros::{EventPacket, PointCloud2};
 use std::collections::VecDeque;
+use subtrack_core::follow::{Tracker, TrackerParams};
 use subtrack_core::frames::{CameraMount, Intrinsics, LidarMount, SensorRig};
-use subtrack_core::pairing::{CAPACITY, Pairer, Pairing};
-use subtrack_core::reference::{
-    Observation, PersonEstimate, Reference, ReferenceLogic, ReferenceParams,
-};
-use subtrack_core::track::{Track, TrackParams};
+use subtrack_core::pairing::{CAPACITY, Pairing};
+use subtrack_core::reference::{Observation, PersonEstimate, Reference, ReferenceParams};
+use subtrack_core::track::TrackParams;
 use subtrack_core::{CoreError, ImageCentroid, LidarCentroid, Point3, Pose2, TimeUs};
 use thiserror::Error;
 
@@ -100,6 +93,8 @@ pub struct FusionParams {
     pub lidar: LidarParams,
     /// Largest bearing difference of an accepted event–LiDAR pair, radians.
     pub pairing_gate: f32,
+    /// Largest bearing difference between a camera-only cluster and the track, radians.
+    pub camera_gate: f32,
     /// Paired LiDAR clusters closer than this to each other (horizontally, metres)
     /// belong to one person (two vest bands, or a vest split by K-means).
     pub person_radius: f32,
@@ -122,12 +117,27 @@ impl Default for FusionParams {
             rig: default_rig(),
             lidar: LidarParams::default(),
             pairing_gate: 5f32.to_radians(),
+            camera_gate: 10f32.to_radians(),
             person_radius: 0.6,
             track: TrackParams::default(),
             reference: ReferenceParams::default(),
             scan_period_us: 100_000,
             align_tolerance_us: 100_000,
             lidar_silence_us: 300_000,
+        }
+    }
+}
+
+impl FusionParams {
+    /// The core tracker's parameters (pairing, grouping, track, reference).
+    pub fn tracker(&self) -> TrackerParams {
+        TrackerParams {
+            rig: self.rig,
+            pairing_gate: self.pairing_gate,
+            camera_gate: self.camera_gate,
+            person_radius: self.person_radius,
+            track: self.track,
+            reference: self.reference,
         }
     }
 }
@@ -265,9 +275,7 @@ pub struct FusionNode<E, C> {
     events: E,
     controller: C,
     detector: LidarDetector,
-    pairer: Pairer,
-    track: Track,
-    reference: ReferenceLogic,
+    tracker: Tracker,
     windows: WindowQueue,
     scans: VecDeque<PendingScan>,
     poses: PoseHistory,
@@ -282,30 +290,17 @@ pub struct FusionNode<E, C> {
 impl<E: EventSource, C: Controller> FusionNode<E, C> {
     /// A node with validated parameters, an event source and a controller.
     pub fn new(params: FusionParams, events: E, controller: C) -> Result<Self, FusionError> {
-        params.rig.validate().map_err(FusionError::Params)?;
-        if params.pairing_gate.is_nan() || params.pairing_gate < 0.0 {
-            return Err(FusionError::Params(CoreError::InvalidParameter(
-                "pairing_gate",
-            )));
-        }
-        if params.person_radius.is_nan() || params.person_radius < 0.0 {
-            return Err(FusionError::Params(CoreError::InvalidParameter(
-                "person_radius",
-            )));
-        }
         if params.scan_period_us == 0 {
             return Err(FusionError::Params(CoreError::InvalidParameter(
                 "scan_period_us",
             )));
         }
         Ok(Self {
-            track: Track::new(params.track).map_err(FusionError::Params)?,
-            reference: ReferenceLogic::new(params.reference).map_err(FusionError::Params)?,
+            tracker: Tracker::new(params.tracker()).map_err(FusionError::Params)?,
             detector: LidarDetector::new(params.lidar.clone()),
             params,
             events,
             controller,
-            pairer: Pairer::new(),
             windows: WindowQueue::new(16),
             scans: VecDeque::new(),
             poses: PoseHistory::new(256),
@@ -474,7 +469,6 @@ impl<E: EventSource, C: Controller> FusionNode<E, C> {
             (true, false) => self.stats.cycles_scan_only += 1,
             _ => self.stats.cycles_events_only += 1,
         }
-        let rig = self.params.rig;
         let core = |stage: &'static str| {
             move |source| FusionError::Core {
                 stage,
@@ -493,13 +487,8 @@ impl<E: EventSource, C: Controller> FusionNode<E, C> {
         centroids.retain(|c| c.validate().is_ok());
         centroids.sort_by_key(|c| std::cmp::Reverse(c.events));
         centroids.truncate(CAPACITY);
-        let event_bearings = centroids
-            .iter()
-            .map(|c| rig.image_bearing(c))
-            .collect::<Result<Vec<_>, _>>()
-            .map_err(core("event bearing"))?;
 
-        // LiDAR side.
+        // LiDAR side: m = n + 1 for K-means.
         let (lidar_stats, mut lidar_clusters) = match scan {
             Some(s) => {
                 let t0 = std::time::Instant::now();
@@ -510,68 +499,26 @@ impl<E: EventSource, C: Controller> FusionNode<E, C> {
             None => (FilterStats::default(), Vec::new()),
         };
         lidar_clusters.truncate(CAPACITY);
+        let lidar: Vec<LidarCentroid> = lidar_clusters.iter().map(|c| c.centroid).collect();
+
+        // Pairing, grouping into a person, track and reference: the core's one code path.
         let t_fuse = std::time::Instant::now();
-        let lidar_world = lidar_clusters
-            .iter()
-            .map(|c| rig.lidar_to_world(&c.centroid, &pose))
-            .collect::<Result<Vec<_>, _>>()
-            .map_err(core("lidar to world"))?;
-        let lidar_bearings = lidar_clusters
-            .iter()
-            .map(|c| rig.lidar_bearing_from_camera(&c.centroid))
-            .collect::<Result<Vec<_>, _>>()
-            .map_err(core("lidar bearing"))?;
-
-        let pairing = self
-            .pairer
-            .pair_bearings(&event_bearings, &lidar_bearings, self.params.pairing_gate)
-            .map_err(core("pairing"))?;
-
-        // Group the paired LiDAR clusters into people, then pick the tracked one.
-        let paired: Vec<usize> = pairing.pairs.iter().map(|p| p.lidar).collect();
-        let groups = group_clusters(&paired, &lidar_world, self.params.person_radius);
-        let candidates: Vec<Target> = groups
-            .iter()
-            .map(|g| merge(g, &lidar_clusters, &lidar_world, true))
-            .collect();
-        let _ = self.track.predict(t_us);
-        let mut target = self.pick(&candidates).cloned();
-        if target.is_none() && candidates.is_empty() && !lidar_clusters.is_empty() {
-            // No pair: the LiDAR alone, only for a cluster the track accepts.
-            let all: Vec<usize> = (0..lidar_clusters.len()).collect();
-            let singles: Vec<Target> =
-                group_clusters(&all, &lidar_world, self.params.person_radius)
-                    .iter()
-                    .map(|g| merge(g, &lidar_clusters, &lidar_world, false))
-                    .collect();
-            let worlds: Vec<Point3> = singles.iter().map(|c| c.world).collect();
-            target = self
-                .track
-                .select(&worlds)
-                .and_then(|i| singles.get(i).cloned());
+        let d = self
+            .tracker
+            .update(t_us, &pose, &centroids, &lidar)
+            .map_err(core("tracker"))?;
+        let target = d.chosen.as_ref().map(|c| Target {
+            world: c.world,
+            lidar: c.lidar,
+            clusters: c.clusters.to_vec(),
+            fused: c.fused,
+        });
+        if target.as_ref().is_some_and(|t| t.fused) {
+            self.stats.fused += 1;
         }
-        let observation = match &target {
-            Some(t) if t.fused => Observation::Both { person: t.world },
-            Some(t) => Observation::LidarOnly { person: t.world },
-            None if !event_bearings.is_empty() => Observation::CameraOnly {
-                bearing: self.camera_bearing(&pose, &event_bearings),
-            },
-            None => Observation::None,
-        };
-        if let Some(t) = &target {
-            self.track.update(t_us, t.world).map_err(core("track"))?;
-            if t.fused {
-                self.stats.fused += 1;
-            }
-        }
-        let track = self.track.estimate();
-        let reference = self
-            .reference
-            .update(&pose, &observation, track.as_ref())
-            .map_err(core("reference"))?;
         let t1 = std::time::Instant::now();
         self.times.fuse += t1.saturating_duration_since(t_fuse);
-        let control = self.controller.control(t_us, &pose, &reference);
+        let control = self.controller.control(t_us, &pose, &d.reference);
         self.times.control += t1.elapsed();
         let control = control.map_err(core("controller"))?;
         out.push(CycleOutput {
@@ -582,119 +529,19 @@ impl<E: EventSource, C: Controller> FusionNode<E, C> {
                 w.centroids = centroids;
                 w
             }),
-            event_bearings,
+            event_bearings: d.event_bearings.to_vec(),
             have_scan: scan.is_some(),
             lidar_stats,
             lidar_clusters,
-            lidar_world,
-            lidar_bearings,
-            pairing,
+            lidar_world: d.lidar_world.to_vec(),
+            lidar_bearings: d.lidar_bearings.to_vec(),
+            pairing: d.pairing,
             target,
-            observation,
-            track,
-            reference,
+            observation: d.observation,
+            track: d.track,
+            reference: d.reference,
             control,
         });
         Ok(())
-    }
-
-    /// The candidate the track accepts (nearest its prediction), or with no track the
-    /// one nearest the forward axis.
-    fn pick<'t>(&self, candidates: &'t [Target]) -> Option<&'t Target> {
-        if candidates.is_empty() {
-            return None;
-        }
-        if self.track.estimate().is_some() {
-            let worlds: Vec<Point3> = candidates.iter().map(|c| c.world).collect();
-            return self.track.select(&worlds).and_then(|i| candidates.get(i));
-        }
-        // No track yet: the person to follow is the pair nearest the forward axis (a sign
-        // on a wall blinks and reflects too, but off to the side).
-        let off_axis = |c: &Target| {
-            self.params
-                .rig
-                .lidar_bearing(&c.lidar)
-                .map_or(f32::INFINITY, f32::abs)
-        };
-        candidates
-            .iter()
-            .min_by(|a, b| off_axis(a).total_cmp(&off_axis(b)))
-    }
-
-    /// The camera-only bearing: the cluster nearest the track's bearing, or the one
-    /// with the most events.
-    fn camera_bearing(&self, pose: &Pose2, bearings: &[f32]) -> f32 {
-        if let Some(e) = self.track.estimate() {
-            let b = subtrack_core::frames::bearing_to(e.position, pose);
-            return bearings
-                .iter()
-                .copied()
-                .min_by(|a, c| {
-                    subtrack_core::pairing::bearing_difference(*a, b)
-                        .total_cmp(&subtrack_core::pairing::bearing_difference(*c, b))
-                })
-                .unwrap_or(b);
-        }
-        bearings.first().copied().unwrap_or(0.0)
-    }
-}
-
-/// Groups cluster indices whose world positions lie within `radius` of each other
-/// (horizontally, single linkage), each group sorted, groups in order of first index.
-fn group_clusters(indices: &[usize], world: &[Point3], radius: f32) -> Vec<Vec<usize>> {
-    let mut sorted = indices.to_vec();
-    sorted.sort_unstable();
-    sorted.dedup();
-    let mut group_of = vec![usize::MAX; sorted.len()];
-    let mut groups: Vec<Vec<usize>> = Vec::new();
-    for a in 0..sorted.len() {
-        if group_of[a] != usize::MAX {
-            continue;
-        }
-        let g = groups.len();
-        groups.push(vec![sorted[a]]);
-        group_of[a] = g;
-        let mut frontier = vec![a];
-        while let Some(i) = frontier.pop() {
-            for b in 0..sorted.len() {
-                if group_of[b] == usize::MAX
-                    && world[sorted[i]].xy().distance(world[sorted[b]].xy()) <= radius
-                {
-                    group_of[b] = g;
-                    groups[g].push(sorted[b]);
-                    frontier.push(b);
-                }
-            }
-        }
-        groups[g].sort_unstable();
-    }
-    groups
-}
-
-/// Point-weighted centroid of a group of clusters.
-fn merge(group: &[usize], clusters: &[Cluster], world: &[Point3], fused: bool) -> Target {
-    let (mut l, mut w, mut n) = ([0f64; 3], [0f64; 3], 0u32);
-    for &i in group {
-        let c = &clusters[i].centroid;
-        let k = f64::from(c.points);
-        l[0] += f64::from(c.x) * k;
-        l[1] += f64::from(c.y) * k;
-        l[2] += f64::from(c.z) * k;
-        w[0] += f64::from(world[i].x) * k;
-        w[1] += f64::from(world[i].y) * k;
-        w[2] += f64::from(world[i].z) * k;
-        n += c.points;
-    }
-    let k = 1.0 / f64::from(n.max(1));
-    Target {
-        world: Point3::new((w[0] * k) as f32, (w[1] * k) as f32, (w[2] * k) as f32),
-        lidar: LidarCentroid {
-            x: (l[0] * k) as f32,
-            y: (l[1] * k) as f32,
-            z: (l[2] * k) as f32,
-            points: n,
-        },
-        clusters: group.to_vec(),
-        fused,
     }
 }
