@@ -554,7 +554,7 @@ fn closed_loop() {
             robot[1] += h * v * ym.sin();
             robot[2] += h * w;
         }
-        if i > 0 && i % 800 == 0 {
+        if i > 0 && i.is_multiple_of(800) {
             // A new 40 s lap starts like the first: the person stands 3 m ahead of the
             // robot, facing the same way (a jump of the reference, as when a track is
             // re-acquired), so every lap poses the same relative problem.
@@ -662,7 +662,7 @@ fn single_solves(c: &mut Criterion) {
                 person[1] += person[3] * DT * person[2].sin();
                 person[2] += 0.2 * DT;
                 step += 1;
-                if step % 400 == 0 {
+                if step.is_multiple_of(400) {
                     (robot, person) = start;
                     u = Twist {
                         v: 0.75,
