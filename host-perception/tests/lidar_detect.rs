@@ -2,7 +2,13 @@
 //! padding, organised or not), bad points are dropped and counted, and both clusterings
 //! behave: K-means is deterministic with m = n + 1 and handles degenerate inputs, the
 //! radius clustering keeps one vest whole.
-#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic, clippy::needless_range_loop, missing_docs)]
+#![allow(
+    clippy::unwrap_used,
+    clippy::expect_used,
+    clippy::panic,
+    clippy::needless_range_loop,
+    missing_docs
+)]
 
 use proptest::prelude::*;
 use std::borrow::Cow;
