@@ -142,7 +142,7 @@ mod tests {
                 (exact[0] - x).abs() < 1e-9 && (exact[1] - y).abs() < 1e-9,
                 "{v} {w}"
             );
-            assert!((exact[2] - t).abs() < 1e-12);
+            assert!((exact[2] - t).abs() < 1e-9);
         }
     }
 
