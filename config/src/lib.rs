@@ -4,7 +4,9 @@
 
 use serde::{Deserialize, Serialize};
 use std::path::Path;
+use subtrack_core::follow::TrackerParams;
 use subtrack_core::frames::{CameraMount, Intrinsics, LidarMount, SensorRig};
+use subtrack_core::nmpc::NmpcParams;
 use subtrack_core::reference::ReferenceParams;
 use subtrack_core::track::TrackParams;
 use subtrack_core::types::Point3;
@@ -242,6 +244,10 @@ impl Default for Events {
 pub struct Fusion {
     /// Largest bearing difference of an accepted pair, degrees.
     pub pairing_gate_deg: f32,
+    /// Largest bearing difference between a camera-only cluster and the track, degrees.
+    pub camera_gate_deg: f32,
+    /// Paired LiDAR clusters closer than this (horizontally) are one person, metres.
+    pub person_radius: f32,
     /// Distance kept from the person, metres.
     pub standoff: f32,
     /// Step along the bearing of a camera-only reference when range is unknown, metres.
@@ -254,6 +260,8 @@ impl Default for Fusion {
     fn default() -> Self {
         Self {
             pairing_gate_deg: 5.0,
+            camera_gate_deg: 10.0,
+            person_radius: 0.4,
             standoff: 1.5,
             camera_only_step: 0.5,
             max_sync_ms: 100.0,
@@ -325,28 +333,35 @@ pub struct Nmpc {
     pub dv_max: f32,
     /// Largest change of angular velocity per step, rad/s.
     pub domega_max: f32,
-    /// Iteration cap of one solve.
-    pub max_iterations: u32,
+    /// Extra distance added to the standoff inside the optimiser, metres.
+    pub standoff_margin: f32,
+    /// SQP iterations per solve (1 is the classic real-time iteration).
+    pub max_sqp_iterations: u32,
+    /// ADMM iterations per QP (the solver's time bound).
+    pub max_qp_iterations: u32,
 }
 
 impl Default for Nmpc {
     fn default() -> Self {
+        let d = NmpcParams::default();
         Self {
-            dt: 0.05,
+            dt: d.dt,
             horizon_s: 2.0,
-            w_position: 4.0,
-            w_heading: 1.0,
-            w_terminal: 5.0,
-            w_v: 0.05,
-            w_omega: 0.05,
-            w_dv: 1.0,
-            w_domega: 0.5,
-            v_min: -0.5,
-            v_max: 1.2,
-            omega_max: 1.5,
-            dv_max: 0.05,
-            domega_max: 0.15,
-            max_iterations: 20,
+            w_position: d.w_position,
+            w_heading: d.w_heading,
+            w_terminal: d.w_terminal,
+            w_v: d.w_v,
+            w_omega: d.w_omega,
+            w_dv: d.w_dv,
+            w_domega: d.w_domega,
+            v_min: d.v_min,
+            v_max: d.v_max,
+            omega_max: d.omega_max,
+            dv_max: d.dv_max,
+            domega_max: d.domega_max,
+            standoff_margin: d.standoff_margin,
+            max_sqp_iterations: d.max_sqp_iterations,
+            max_qp_iterations: d.qp.max_iterations,
         }
     }
 }
@@ -597,6 +612,13 @@ impl RobotConfig {
             f.pairing_gate_deg,
             "must be in (0, 180]",
         )?;
+        check(
+            f.camera_gate_deg.is_finite() && f.camera_gate_deg > 0.0 && f.camera_gate_deg <= 180.0,
+            "fusion.camera_gate_deg",
+            f.camera_gate_deg,
+            "must be in (0, 180]",
+        )?;
+        non_negative("fusion.person_radius", f.person_radius)?;
         positive("fusion.standoff", f.standoff)?;
         non_negative("fusion.camera_only_step", f.camera_only_step)?;
         positive("fusion.max_sync_ms", f.max_sync_ms)?;
@@ -643,11 +665,18 @@ impl RobotConfig {
         positive("nmpc.omega_max", n.omega_max)?;
         positive("nmpc.dv_max", n.dv_max)?;
         positive("nmpc.domega_max", n.domega_max)?;
+        non_negative("nmpc.standoff_margin", n.standoff_margin)?;
         check(
-            n.max_iterations >= 1,
-            "nmpc.max_iterations",
-            n.max_iterations,
-            "must be >= 1",
+            (1..=20).contains(&n.max_sqp_iterations),
+            "nmpc.max_sqp_iterations",
+            n.max_sqp_iterations,
+            "must be 1..=20",
+        )?;
+        check(
+            (1..=100_000).contains(&n.max_qp_iterations),
+            "nmpc.max_qp_iterations",
+            n.max_qp_iterations,
+            "must be 1..=100000",
         )?;
         let m = &self.mavlink;
         let scheme_ok = ["udpout:", "udpin:", "serial:"]
@@ -760,6 +789,46 @@ impl RobotConfig {
         self.fusion.pairing_gate_deg.to_radians()
     }
 
+    /// The tracker's parameters (pairing, grouping, track, reference) as the core needs them.
+    pub fn tracker_params(&self) -> TrackerParams {
+        TrackerParams {
+            rig: self.sensor_rig(),
+            pairing_gate: self.pairing_gate(),
+            camera_gate: self.fusion.camera_gate_deg.to_radians(),
+            person_radius: self.fusion.person_radius,
+            track: self.track_params(),
+            reference: self.reference_params(),
+        }
+    }
+
+    /// The controller's parameters as the core needs them (the rest at the core's defaults).
+    pub fn nmpc_params(&self) -> NmpcParams {
+        let n = &self.nmpc;
+        let d = NmpcParams::default();
+        NmpcParams {
+            dt: n.dt,
+            w_position: n.w_position,
+            w_heading: n.w_heading,
+            w_terminal: n.w_terminal,
+            w_v: n.w_v,
+            w_omega: n.w_omega,
+            w_dv: n.w_dv,
+            w_domega: n.w_domega,
+            v_min: n.v_min,
+            v_max: n.v_max,
+            omega_max: n.omega_max,
+            dv_max: n.dv_max,
+            domega_max: n.domega_max,
+            standoff_margin: n.standoff_margin,
+            max_sqp_iterations: n.max_sqp_iterations,
+            qp: subtrack_core::nmpc::qp::QpSettings {
+                max_iterations: n.max_qp_iterations,
+                ..d.qp
+            },
+            ..d
+        }
+    }
+
     /// NMPC horizon in steps.
     pub fn nmpc_steps(&self) -> usize {
         (self.nmpc.horizon_s / self.nmpc.dt).round() as usize
@@ -782,6 +851,13 @@ mod tests {
         cfg.sensor_rig().validate().unwrap();
         cfg.track_params().validate().unwrap();
         cfg.reference_params().validate().unwrap();
+        cfg.tracker_params().validate().unwrap();
+        cfg.nmpc_params().validate().unwrap();
+        assert_eq!(
+            cfg.nmpc_params(),
+            NmpcParams::default(),
+            "the example lists the core's defaults"
+        );
         assert_eq!(cfg.nmpc_steps(), 40);
     }
 
@@ -811,6 +887,11 @@ mod tests {
             ("[lidar]\ncolumns = 2048\nscan_hz = 20.0\n", "lidar.columns"),
             ("[events]\nband_hz = [12.0, 8.0]\n", "events.band_hz"),
             ("[nmpc]\nhorizon_s = 2.01\n", "nmpc.horizon_s"),
+            (
+                "[nmpc]\nmax_sqp_iterations = 0\n",
+                "nmpc.max_sqp_iterations",
+            ),
+            ("[fusion]\nperson_radius = -0.1\n", "fusion.person_radius"),
             ("[mavlink]\nsetpoint_hz = 5.0\n", "mavlink.setpoint_hz"),
             ("[mavlink]\nurl = \"tcp:1.2.3.4:5\"\n", "mavlink.url"),
             (

@@ -5,7 +5,6 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use subtrack_config::{LidarClustering, ReflectorField, RobotConfig};
-use subtrack_core::nmpc::NmpcParams;
 use subtrack_perception::fusion::{EventParams, FusionParams};
 use subtrack_perception::lidar::{
     ClusterMethod, EuclidParams, FilterParams, KMeansParams, LidarParams, Threshold, ValueField,
@@ -57,29 +56,6 @@ pub fn lidar_params(cfg: &RobotConfig) -> LidarParams {
     }
 }
 
-/// The NMPC's parameters from the configuration: weights, bounds and step. The iteration
-/// caps stay at the controller's defaults (`nmpc.max_iterations` has no one counterpart:
-/// the controller caps SQP and ADMM iterations separately).
-pub fn nmpc_params(cfg: &RobotConfig) -> NmpcParams {
-    let n = &cfg.nmpc;
-    NmpcParams {
-        dt: n.dt,
-        w_position: n.w_position,
-        w_heading: n.w_heading,
-        w_terminal: n.w_terminal,
-        w_v: n.w_v,
-        w_omega: n.w_omega,
-        w_dv: n.w_dv,
-        w_domega: n.w_domega,
-        v_min: n.v_min,
-        v_max: n.v_max,
-        omega_max: n.omega_max,
-        dv_max: n.dv_max,
-        domega_max: n.domega_max,
-        ..NmpcParams::default()
-    }
-}
-
 /// The replay's configuration from the robot configuration.
 pub fn replay_config(cfg: &RobotConfig) -> ReplayConfig {
     let period_us = (1e6 / f64::from(cfg.lidar.scan_hz.max(1.0))).round() as u64;
@@ -100,6 +76,8 @@ pub fn replay_config(cfg: &RobotConfig) -> ReplayConfig {
             rig: cfg.sensor_rig(),
             lidar: lidar_params(cfg),
             pairing_gate: cfg.pairing_gate(),
+            camera_gate: cfg.tracker_params().camera_gate,
+            person_radius: cfg.fusion.person_radius,
             track: cfg.track_params(),
             reference: cfg.reference_params(),
             scan_period_us: period_us,
@@ -125,7 +103,7 @@ pub fn run(args: Args, cfg: &RobotConfig) -> Result<()> {
     if let Some(t) = args.odom_topic {
         rc.odom_topic = t;
     }
-    let summary = replay_file(&args.input, &args.out, &rc, nmpc_params(cfg))
+    let summary = replay_file(&args.input, &args.out, &rc, cfg.nmpc_params())
         .with_context(|| format!("replaying {}", args.input.display()))?;
     eprint!("{summary}");
     eprintln!("wrote {}", args.out.display());
