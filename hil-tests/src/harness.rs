@@ -41,8 +41,8 @@ use subtrack_core::Pose2;
 use subtrack_core::frames::SensorRig;
 use subtrack_core::nmpc::NmpcParams;
 use subtrack_perception::events::evt3::Encoder;
-use subtrack_perception::fusion::control::NmpcController;
 use subtrack_perception::fusion::events::{EventParams, PacketDetector};
+use subtrack_perception::fusion::{Command, ControlOutput, Controller};
 use subtrack_perception::fusion::{CycleOutput, FusionNode, FusionParams, Input, default_rig};
 use subtrack_perception::lidar::cloud::{OUSTER_POINT_STEP, ouster_fields};
 use subtrack_perception::replay::{McapLogWriter, WriteError};
@@ -511,8 +511,65 @@ fn active(faults: &[Fault], t: f64, pick: impl Fn(&Fault) -> Option<(f64, f64)>)
     faults.iter().filter_map(pick).any(|(a, b)| t >= a && t < b)
 }
 
+/// The core's NMPC behind the fusion node's `Controller` trait, aiming at the
+/// reference's goal (the following distance behind the person) while keeping the
+/// standoff constraint at the safety distance, which is smaller: a plan may approach
+/// a person who stops without becoming infeasible (and triggering the NMPC's straight
+/// escape) until the safety distance itself is at stake.
+pub struct FollowController {
+    nmpc: subtrack_core::nmpc::Nmpc<f32>,
+    u_prev: subtrack_core::nmpc::Twist<f32>,
+    standoff: f32,
+}
+
+impl FollowController {
+    /// A controller keeping `standoff` metres from the person.
+    pub fn new(params: NmpcParams, standoff: f32) -> Result<Self, subtrack_core::CoreError> {
+        Ok(Self {
+            nmpc: subtrack_core::nmpc::Nmpc::new(params)?,
+            u_prev: subtrack_core::nmpc::Twist::default(),
+            standoff,
+        })
+    }
+}
+
+impl Controller for FollowController {
+    fn control(
+        &mut self,
+        _t_us: subtrack_core::TimeUs,
+        pose: &Pose2,
+        reference: &subtrack_core::reference::Reference,
+    ) -> Result<ControlOutput, subtrack_core::CoreError> {
+        use subtrack_core::nmpc::{SolveStatus, Target};
+        let target = Target {
+            standoff: self.standoff.min(reference.standoff),
+            ..Target::from(reference)
+        };
+        let sol = self.nmpc.solve(pose, self.u_prev, &target)?;
+        self.u_prev = sol.command;
+        Ok(ControlOutput {
+            command: Command {
+                v: sol.command.v,
+                omega: sol.command.omega,
+            },
+            path: sol
+                .states
+                .iter()
+                .map(|s| Pose2::new(s.x, s.y, subtrack_core::wrap_angle(s.yaw)))
+                .collect(),
+            status: match sol.status {
+                SolveStatus::Converged => "converged",
+                SolveStatus::IterationLimit => "iteration_limit",
+                SolveStatus::Infeasible => "infeasible",
+                SolveStatus::NumericalError => "numerical_error",
+            },
+        })
+    }
+}
+
 /// The pipeline's settings for the simulated robot; `subtrack replay` of a run's log
-/// with these settings reproduces the run's fusion cycles exactly.
+/// with these settings reproduces the run's fusion cycles (which depend on the inputs
+/// only; replay's stock controller may command differently).
 #[derive(Debug, Clone, PartialEq)]
 pub struct PipelineConfig {
     /// The fusion node.
@@ -524,13 +581,14 @@ pub struct PipelineConfig {
 }
 
 /// The simulated robot's pipeline settings for a LiDAR mode: the library defaults
-/// with two adjustments, both documented in the crate README.
-/// - The reference logic aims at, and the NMPC keeps, one distance; the robot
-///   follows at [`FOLLOW_M`] so that braking and latency when the person stops dead
-///   stay outside the 1.5 m [`STANDOFF_M`] that the metrics check.
+/// with two adjustments, documented in the crate README.
 /// - The fusion node calls the controller once per LiDAR scan, so the NMPC's step is
 ///   the scan period, with its per-step rate limits scaled to keep the default
 ///   accelerations (2 m/s², 3 rad/s²).
+/// - The reference logic places its goal [`FOLLOW_M`] behind the person (its
+///   `standoff` parameter); the controller ([`FollowController`]) keeps the NMPC's
+///   standoff constraint at the 1.5 m [`STANDOFF_M`] the metrics check, so braking
+///   and latency when the person stops dead stay outside it.
 pub fn pipeline_config(lidar: &crate::lidar::LidarConfig) -> PipelineConfig {
     let period_us = lidar.period_us();
     let mut fusion = FusionParams {
@@ -626,8 +684,8 @@ fn run_with(
     let standoff = STANDOFF_M;
     let reverse_speed = f64::from(-nmpc.v_min).max(0.0);
     let events = PacketDetector::new(event_params);
-    let controller =
-        NmpcController::new(nmpc).map_err(|e| SimError::Config(format!("NMPC: {e}")))?;
+    let controller = FollowController::new(nmpc, STANDOFF_M as f32)
+        .map_err(|e| SimError::Config(format!("NMPC: {e}")))?;
     let mut node = FusionNode::new(fusion.clone(), events, controller)
         .map_err(|e| SimError::Config(e.to_string()))?;
 

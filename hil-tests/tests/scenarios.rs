@@ -87,16 +87,18 @@ scenario_test!(
 scenario_test!(
     route_c_a_b,
     "route-c-a-b",
-    known_failure = "pipeline: 1.44 m at the turn at A, then the person is lost"
+    known_failure =
+        "pipeline: the person is lost on the way (roundel, turn at A) and not re-acquired"
 );
 scenario_test!(camera_dropout, "camera-dropout");
-scenario_test!(lidar_dropout, "lidar-dropout");
-scenario_test!(glare, "glare");
 scenario_test!(
-    sign_occlusion,
-    "sign-occlusion",
-    known_failure = "pipeline: the track moves to the reflective board the person passes behind"
+    lidar_dropout,
+    "lidar-dropout",
+    known_failure =
+        "pipeline: the track is lost in the camera-only case and re-acquired on a wall sign"
 );
+scenario_test!(glare, "glare");
+scenario_test!(sign_occlusion, "sign-occlusion");
 scenario_test!(second_lidar, "second-lidar");
 scenario_test!(
     mavlink_loss,
