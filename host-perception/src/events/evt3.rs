@@ -203,71 +203,90 @@ impl Decoder {
     /// a trigger, an unknown word) or no time is known yet: the exact path then takes it.
     #[inline(always)]
     fn fast_block(&mut self, blk: &[u8], buf: &mut [Event; BUF]) -> Option<usize> {
-        const KNOWN: u32 = 0xC1FD; // types 0, 2..=8, 0xE, 0xF
         if !self.regs.have_time {
             return None;
         }
         let width = u32::from(self.geometry.width);
         let height = u32::from(self.geometry.height);
         let mut r = self.regs;
-        let (mut n, mut bad, mut others, mut continued, mut wraps) =
-            (0usize, false, 0u64, 0u64, 0u64);
+        // Per type: bit 0 ADDR_X, 1 ADDR_Y, 2 TIME_LOW, 3 TIME_HIGH, 4 VECT_BASE_X,
+        // 5 vector, 6 OTHERS, 7 CONTINUED, 8 not handled here.
+        const FLAGS: [u16; 16] = [
+            1 << 1,
+            1 << 8,
+            1 << 0,
+            1 << 4,
+            1 << 5,
+            1 << 5,
+            1 << 2,
+            1 << 7,
+            1 << 3,
+            1 << 8,
+            1 << 8,
+            1 << 8,
+            1 << 8,
+            1 << 8,
+            1 << 6,
+            1 << 7,
+        ];
+        let (mut n, mut bad, mut others, mut continued) = (0usize, 0u32, 0u64, 0u64);
         for c in blk.chunks_exact(2) {
             let w = u32::from(u16::from_le_bytes([c[0], c[1]]));
-            let ty = w >> 12;
+            let ty = (w >> 12) as usize;
+            let f = u32::from(FLAGS[ty & 15]);
             let v11 = w & 0x7FF;
             let bit11 = ((w >> 11) & 1) as u8;
-            bad |= (KNOWN >> ty) & 1 == 0;
             // ADDR_X: the candidate event is always written, and kept only for ADDR_X.
-            let is_x = ty == u32::from(word::ADDR_X);
+            let is_x = f & 1;
             buf[n & (BUF - 1)] = Event {
                 t: r.t,
                 x: v11 as u16,
                 y: r.y,
                 p: bit11,
             };
-            n += usize::from(is_x);
-            bad |= is_x & (v11 >= width);
+            n += is_x as usize;
             // ADDR_Y.
-            let is_y = ty == u32::from(word::ADDR_Y);
-            bad |= is_y & (v11 >= height);
+            let is_y = f & 2 != 0;
             r.y = if is_y { v11 as u16 } else { r.y };
-            // TIME_LOW.
-            let is_tl = ty == u32::from(word::TIME_LOW);
-            r.t = if is_tl {
-                r.t_high | u64::from(w & 0xFFF)
-            } else {
-                r.t
-            };
-            // TIME_HIGH, with the wrap test.
-            let is_th = ty == u32::from(word::TIME_HIGH);
+            // Faults, unhandled words and time wraps send the block to the exact path.
             let th = w & 0xFFF;
-            let wrap = is_th & (th + WRAP_THRESHOLD <= r.time_high);
-            r.epoch += u64::from(wrap) << 24;
-            wraps += u64::from(wrap);
+            bad |= (f >> 8)
+                | (is_x & u32::from(v11 >= width))
+                | (u32::from(is_y) & u32::from(v11 >= height))
+                | (((f >> 3) & 1) & u32::from(th + WRAP_THRESHOLD <= r.time_high));
+            // TIME_LOW and TIME_HIGH.
+            let is_tl = f & 4 != 0;
+            let is_th = f & 8 != 0;
             r.time_high = if is_th { th } else { r.time_high };
             let t_high = r.epoch | (u64::from(th) << 12);
             r.t_high = if is_th { t_high } else { r.t_high };
-            r.t = if is_th { t_high } else { r.t };
+            let t_low = r.t_high | u64::from(th);
+            r.t = if is_th {
+                t_high
+            } else if is_tl {
+                t_low
+            } else {
+                r.t
+            };
             // VECT_BASE_X.
-            let is_vb = ty == u32::from(word::VECT_BASE_X);
+            let is_vb = f & 16 != 0;
             r.base_x = if is_vb { v11 } else { r.base_x };
             r.vect_p = if is_vb { bit11 } else { r.vect_p };
             // OTHERS and CONTINUED: counted.
-            others += u64::from(ty == u32::from(word::OTHERS));
-            continued += u64::from(
-                ty == u32::from(word::CONTINUED_4) || ty == u32::from(word::CONTINUED_12),
-            );
+            others += u64::from((f >> 6) & 1);
+            continued += u64::from((f >> 7) & 1);
             // Vectors.
-            if ty == u32::from(word::VECT_12) || ty == u32::from(word::VECT_8) {
-                let (mask, step) = if ty == u32::from(word::VECT_12) {
+            if f & 32 != 0 {
+                let (mask, step) = if ty == usize::from(word::VECT_12) {
                     (w & 0xFFF, 12)
                 } else {
                     (w & 0xFF, 8)
                 };
                 if mask != 0 {
-                    bad |= u64::from(r.base_x) + 31 - u64::from(mask.leading_zeros())
-                        >= u64::from(width);
+                    bad |= u32::from(
+                        u64::from(r.base_x) + 31 - u64::from(mask.leading_zeros())
+                            >= u64::from(width),
+                    );
                     let mut m = mask;
                     while m != 0 {
                         buf[n & (BUF - 1)] = Event {
@@ -283,7 +302,7 @@ impl Decoder {
                 r.base_x = r.base_x.saturating_add(step);
             }
         }
-        if bad {
+        if bad != 0 {
             return None;
         }
         self.regs = r;
@@ -291,7 +310,6 @@ impl Decoder {
         s.events += n as u64;
         s.others += others;
         s.continued += continued;
-        s.time_wraps += wraps;
         s.bytes += blk.len() as u64;
         self.pos += blk.len() as u64;
         Some(n)
