@@ -77,25 +77,24 @@ scenario_test!(
     route_b_a,
     "route-b-a",
     known_failure =
-        "pipeline: person lost at the roundel junction after a stop; Hold never re-acquires"
+        "pipeline: 1.30 m once, then the person is lost at the roundel and a sign taken for them"
 );
 scenario_test!(
     route_a_c,
     "route-a-c",
-    known_failure = "pipeline: track re-acquires a wall sign after losing the person"
+    known_failure = "pipeline: the person is lost early and not re-acquired"
 );
 scenario_test!(
     route_c_a_b,
     "route-c-a-b",
     known_failure =
-        "pipeline: the person is lost on the way (roundel, turn at A) and not re-acquired"
+        "pipeline: 0.88 m when the person turns round at A and passes the robot; later lost"
 );
 scenario_test!(camera_dropout, "camera-dropout");
 scenario_test!(
     lidar_dropout,
     "lidar-dropout",
-    known_failure =
-        "pipeline: the track is lost in the camera-only case and re-acquired on a wall sign"
+    known_failure = "pipeline: the person is lost in the camera-only case and not re-acquired"
 );
 scenario_test!(glare, "glare");
 scenario_test!(sign_occlusion, "sign-occlusion");
