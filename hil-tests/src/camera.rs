@@ -138,6 +138,21 @@ impl CameraConfig {
             .then_some((u, v, depth))
     }
 
+    /// Pixel of a world point seen from `cam` wherever it falls on the image plane (it
+    /// may be outside the sensor), if in front of the camera: for blobs that overlap
+    /// the image edge.
+    pub fn project_unclipped(&self, cam: &SensorPose, p: V2, z: f64) -> Option<(f64, f64, f64)> {
+        let rel = (p - cam.origin).rotate(-cam.yaw);
+        let depth = rel.x;
+        (depth >= 0.1).then(|| {
+            (
+                self.cx - self.fx * rel.y / depth,
+                self.cy - self.fy * (z - cam.z) / depth,
+                depth,
+            )
+        })
+    }
+
     /// The hot pixels for a seed (fixed for a camera).
     pub fn hot_pixel_sites(&self, rng: &mut Rng) -> Vec<(u16, u16)> {
         (0..self.hot_pixels)
@@ -209,7 +224,8 @@ pub fn render_window(
         let lamp = p.position + V2::from_angle(lamp_yaw) * 0.15;
         let to_cam = (cam.origin - lamp).unit();
         if V2::from_angle(lamp_yaw).dot(to_cam) > 0.5 {
-            lamps.push((lamp, frame.vest.lamp_height, 40.0));
+            // The lamp shining into the lens: its flicker lights a flare around it.
+            lamps.push((lamp, frame.vest.lamp_height, 100.0));
         }
     }
     if section == Section::Entrance {
@@ -221,10 +237,13 @@ pub fn render_window(
     }
     let period = 1e6 / cfg.flicker_hz;
     for (at, z, size) in lamps {
-        let Some((u, v, depth)) = cfg.project(&cam, at, z) else {
+        let Some((u, v, depth)) = cfg.project_unclipped(&cam, at, z) else {
             continue;
         };
-        let r = (size / depth).clamp(2.0, 30.0);
+        let r = (size / depth).clamp(2.0, 60.0);
+        if u + r < 0.0 || v + r < 0.0 || u - r >= cfg.width as f64 || v - r >= cfg.height as f64 {
+            continue;
+        }
         let phase = rng.uniform() * period;
         let mut k = ((t0 as f64 - phase) / period).floor();
         loop {
