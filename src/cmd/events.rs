@@ -41,13 +41,23 @@ pub enum Command {
 
 /// Runs one subcommand.
 pub fn run(cmd: Command, cfg: &RobotConfig) -> Result<()> {
-    match cmd {
+    let r = match cmd {
         Command::Decode { input, output } => decode(&input, output.as_ref()),
         Command::Detect {
             input,
             band,
             window_ms,
         } => detect(&input, band.as_deref(), window_ms, cfg),
+    };
+    // A reader that stops early (`| head`) is not an error.
+    match r {
+        Err(e)
+            if e.downcast_ref::<std::io::Error>()
+                .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe) =>
+        {
+            Ok(())
+        }
+        r => r,
     }
 }
 
