@@ -19,15 +19,21 @@
 //!    person to follow is one whose vest blinks at our scan rate *and* returns our
 //!    beams; signs on the walls are off to the side); failing that, the event centroid
 //!    nearest the forward axis gives a bearing reference.
+//!    A camera-only bearing also corrects the track (a bearing-only Kalman update), so a
+//!    person the LiDAR misses for a while is still tracked when it sees them again.
 //! 4. Otherwise nothing is seen: the reference logic follows the coasting track, then holds.
+//!
+//! While the person is tracked, every other fused reflector more than 1 m from them is
+//! remembered for two minutes as a distractor (a sign blinks and reflects like a vest);
+//! a lost person is never re-acquired within 0.6 m of one.
 
 use crate::error::{CoreError, finite};
-use crate::frames::{SensorRig, bearing_to};
+use crate::frames::{SensorRig, bearing_to, robot_to_world};
 use crate::nmpc::{Nmpc, NmpcParams, Solution, Target, Twist};
 use crate::pairing::{CAPACITY, Pairer, Pairing};
 use crate::reference::{Observation, PersonEstimate, Reference, ReferenceLogic, ReferenceParams};
 use crate::track::{Track, TrackParams, UpdateOutcome};
-use crate::types::{ImageCentroid, LidarCentroid, Point3, Pose2, TimeUs, wrap_angle};
+use crate::types::{ImageCentroid, LidarCentroid, Point2, Point3, Pose2, TimeUs, wrap_angle};
 use heapless::Vec;
 
 /// Parameters of the tracker: the rig, the gates, grouping, track and reference logic.
@@ -100,6 +106,29 @@ pub struct Decision {
     pub reference: Reference,
 }
 
+/// How many distractors (reflectors seen while the person was tracked elsewhere) are remembered.
+pub const DISTRACTORS: usize = 16;
+
+/// A candidate this close to a remembered distractor is not acquired as the person, metres.
+pub const DISTRACTOR_RADIUS: f32 = 0.6;
+
+/// How long a distractor is remembered after it was last seen, µs.
+pub const DISTRACTOR_MEMORY_US: TimeUs = 120_000_000;
+
+/// A fused candidate farther than this from the tracked person is remembered as a distractor, metres.
+const DISTRACTOR_MIN_SEPARATION: f32 = 1.0;
+
+/// A reflector that blinked and returned the beams while the person was tracked
+/// elsewhere: a sign, or another vest. Remembered so that re-acquiring a lost person
+/// does not take it for them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Distractor {
+    /// World position.
+    pub position: Point2,
+    /// When it was last seen, µs.
+    pub last_seen_us: TimeUs,
+}
+
 /// Pairing, grouping, track and reference logic: everything between the centroids and
 /// the controller, with all storage made once.
 #[derive(Debug, Clone)]
@@ -108,6 +137,7 @@ pub struct Tracker {
     pairer: Pairer,
     track: Track,
     logic: ReferenceLogic,
+    distractors: Vec<Distractor, DISTRACTORS>,
     last_t: Option<TimeUs>,
 }
 
@@ -120,8 +150,46 @@ impl Tracker {
             pairer: Pairer::new(),
             track: Track::new(params.track)?,
             logic: ReferenceLogic::new(params.reference)?,
+            distractors: Vec::new(),
             last_t: None,
         })
+    }
+
+    /// The reflectors remembered as not being the person.
+    pub fn distractors(&self) -> &[Distractor] {
+        &self.distractors
+    }
+
+    fn near_distractor(&self, p: Point2, t_us: TimeUs) -> bool {
+        self.distractors.iter().any(|d| {
+            t_us.saturating_sub(d.last_seen_us) <= DISTRACTOR_MEMORY_US
+                && d.position.distance(p) <= DISTRACTOR_RADIUS
+        })
+    }
+
+    fn remember_distractor(&mut self, p: Point2, t_us: TimeUs) {
+        let fresh = Distractor {
+            position: p,
+            last_seen_us: t_us,
+        };
+        if let Some(d) = self
+            .distractors
+            .iter_mut()
+            .find(|d| d.position.distance(p) <= DISTRACTOR_RADIUS)
+        {
+            *d = fresh;
+            return;
+        }
+        if self.distractors.push(fresh).is_err() {
+            // Full: forget the one seen longest ago.
+            let mut oldest = 0;
+            for (i, d) in self.distractors.iter().enumerate() {
+                if d.last_seen_us < self.distractors[oldest].last_seen_us {
+                    oldest = i;
+                }
+            }
+            self.distractors[oldest] = fresh;
+        }
     }
 
     /// The parameters in use.
@@ -192,8 +260,27 @@ impl Tracker {
         let tracking = self.track.position();
         let mut chosen = match tracking {
             Some(_) => self.select(&candidates),
-            None => nearest_forward_axis(&candidates, &rig),
+            None => {
+                // Re-acquiring: never a reflector remembered as a distractor.
+                let mut fresh: Vec<Chosen, CAPACITY> = Vec::new();
+                for c in candidates
+                    .iter()
+                    .filter(|c| !self.near_distractor(c.world.xy(), t_us))
+                {
+                    let _ = fresh.push(c.clone());
+                }
+                nearest_forward_axis(&fresh, &rig)
+            }
         };
+        // While the person is tracked, every other fused reflector is a distractor.
+        if let (Some(person), Some(_)) = (&chosen, self.track.estimate()) {
+            let p = person.world.xy();
+            for c in &candidates {
+                if c.world.xy().distance(p) > DISTRACTOR_MIN_SEPARATION {
+                    self.remember_distractor(c.world.xy(), t_us);
+                }
+            }
+        }
         if chosen.is_none() && tracking.is_some() && !lidar.is_empty() {
             // The person may be the one the camera missed, while a sign was paired.
             let mut lone: Vec<usize, CAPACITY> = Vec::new();
@@ -232,6 +319,15 @@ impl Tracker {
                     bearing: event_bearings[i],
                 };
                 camera_event = Some(i);
+                if tracking.is_some() {
+                    // The bearing keeps the track alive on its ray until the LiDAR is back.
+                    let origin = robot_to_world(rig.camera_origin_in_robot(), pose).xy();
+                    self.track.update_bearing(
+                        t_us,
+                        origin,
+                        wrap_angle(pose.yaw + event_bearings[i]),
+                    )?;
+                }
             }
         }
         let track = self.track.estimate();
@@ -642,6 +738,72 @@ mod tests {
         let out = f.step(t, &pose, &[se], &[sl, pl]).unwrap();
         assert_eq!(out.decision.reference.case, Case::LidarOnly);
         assert_eq!(out.decision.chosen.unwrap().clusters.as_slice(), &[1]);
+    }
+
+    #[test]
+    fn a_lost_person_is_not_reacquired_on_a_remembered_sign() {
+        let p = params();
+        let mut f = Follower::<H>::new(p).unwrap();
+        let pose = Pose2::new(0.0, 0.0, 0.0);
+        let sign = Point3::new(5.0, 1.2, 1.6);
+        let mut t = 0;
+        for k in 0..10 {
+            let person = Point3::new(3.0, 0.1 - 0.05 * k as f32, 1.2);
+            let (pe, pl) = see(&p, &pose, person);
+            let (se, sl) = see(&p, &pose, sign);
+            f.step(t, &pose, &[pe, se], &[pl, sl]).unwrap();
+            t += 100_000;
+        }
+        assert_eq!(
+            f.tracker().distractors().len(),
+            1,
+            "{:?} {:?}",
+            f.tracker().distractors(),
+            f.tracker().track().position()
+        );
+        // The person vanishes past the coast timeout; the sign stays in view.
+        t += 2_000_000;
+        let (se, sl) = see(&p, &pose, sign);
+        let out = f.step(t, &pose, &[se], &[sl]).unwrap();
+        assert!(
+            out.decision.chosen.is_none(),
+            "the sign was taken: {:?} {:?} {:?}",
+            out.decision.chosen,
+            f.tracker().distractors(),
+            out.decision.observation
+        );
+        // The person comes back to the side: re-acquired.
+        t += 100_000;
+        let (pe, pl) = see(&p, &pose, Point3::new(3.5, -1.5, 1.2));
+        let out = f.step(t, &pose, &[se, pe], &[sl, pl]).unwrap();
+        assert_eq!(out.decision.chosen.map(|c| c.clusters[0]), Some(1));
+    }
+
+    #[test]
+    fn camera_bearings_carry_the_track_through_a_lidar_dropout() {
+        let p = params();
+        let mut f = Follower::<H>::new(p).unwrap();
+        let pose = Pose2::new(0.0, 0.0, 0.0);
+        let mut t = 0;
+        for _ in 0..10 {
+            let (e, l) = see(&p, &pose, Point3::new(4.0, 0.5, 1.2));
+            f.step(t, &pose, &[e], &[l]).unwrap();
+            t += 100_000;
+        }
+        // 3 s of camera only: twice the coast timeout.
+        for _ in 0..30 {
+            let (e, _) = see(&p, &pose, Point3::new(4.0, 0.5, 1.2));
+            let out = f.step(t, &pose, &[e], &[]).unwrap();
+            assert_eq!(out.decision.reference.case, Case::CameraOnly);
+            t += 100_000;
+        }
+        assert!(
+            f.tracker().track().estimate().is_some(),
+            "the track survived"
+        );
+        let (e, l) = see(&p, &pose, Point3::new(4.0, 0.5, 1.2));
+        let out = f.step(t, &pose, &[e], &[l]).unwrap();
+        assert_eq!(out.decision.reference.case, Case::Both);
     }
 
     #[test]

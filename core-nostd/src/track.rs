@@ -29,6 +29,8 @@ pub struct TrackParams {
     pub init_speed_sigma: f32,
     /// The fastest a person is believed to move, m/s; faster estimates are clipped.
     pub max_speed: f32,
+    /// Standard deviation of a camera bearing measurement, radians.
+    pub bearing_sigma: f32,
 }
 
 impl Default for TrackParams {
@@ -41,6 +43,7 @@ impl Default for TrackParams {
             coast_timeout_us: 1_500_000,
             init_speed_sigma: 1.0,
             max_speed: 3.0,
+            bearing_sigma: 0.01,
         }
     }
 }
@@ -54,6 +57,7 @@ impl TrackParams {
             (self.gate_chi2, "track gate_chi2"),
             (self.init_speed_sigma, "track init_speed_sigma"),
             (self.max_speed, "track max_speed"),
+            (self.bearing_sigma, "track bearing_sigma"),
         ];
         for (v, what) in positive {
             if finite(v, what)? <= 0.0 {
@@ -276,6 +280,45 @@ impl Track {
         Ok(UpdateOutcome::Accepted { distance2 })
     }
 
+    /// Predicts to `t_us`, then corrects the track with a bearing seen from `origin`
+    /// (world frame, radians), as the camera gives when the LiDAR does not see the
+    /// person: an extended Kalman update that keeps the track alive and on the ray,
+    /// while the range is left to the prediction. A track cannot start from a bearing.
+    pub fn update_bearing(
+        &mut self,
+        t_us: TimeUs,
+        origin: Point2,
+        bearing: f32,
+    ) -> Result<UpdateOutcome, CoreError> {
+        finite(bearing, "track bearing")?;
+        if !origin.is_finite() {
+            return Err(CoreError::NonFinite("track bearing origin"));
+        }
+        self.predict(t_us)?;
+        let (dx, dy) = (self.x[0] - origin.x, self.x[1] - origin.y);
+        let r2 = dx * dx + dy * dy;
+        if !self.active || r2 < 1e-4 {
+            return Ok(UpdateOutcome::Rejected {
+                distance2: f32::INFINITY,
+            });
+        }
+        let h = nalgebra::Matrix1x4::new(-dy / r2, dx / r2, 0.0, 0.0);
+        let r = self.params.bearing_sigma * self.params.bearing_sigma;
+        let s = (h * self.p * h.transpose())[0] + r;
+        let y = crate::types::wrap_angle(bearing - libm::atan2f(dy, dx));
+        let distance2 = y * y / s;
+        if distance2.is_nan() || distance2 > self.params.gate_chi2 {
+            return Ok(UpdateOutcome::Rejected { distance2 });
+        }
+        let k = self.p * h.transpose() / s;
+        self.x += k * y;
+        let i_kh = Matrix4::identity() - k * h;
+        self.p = i_kh * self.p * i_kh.transpose() + k * k.transpose() * r;
+        self.clip_speed();
+        self.last_hit_us = t_us;
+        Ok(UpdateOutcome::Accepted { distance2 })
+    }
+
     fn clip_speed(&mut self) {
         let speed = libm::hypotf(self.x[2], self.x[3]);
         if speed > self.params.max_speed {
@@ -377,6 +420,39 @@ mod tests {
         assert!(matches!(
             t.update(now, person).unwrap(),
             UpdateOutcome::Accepted { .. }
+        ));
+    }
+
+    #[test]
+    fn bearings_keep_a_track_alive_on_its_ray() {
+        let mut t = Track::new(TrackParams::default()).unwrap();
+        walk(&mut t, 0, 30, 0.75);
+        // The LiDAR loses the person; the camera sees them straight along +x from the
+        // origin (y = 2 m line), for 3 s: longer than the coast timeout.
+        let origin = Point2::new(0.0, 2.0);
+        for k in 30..60u64 {
+            let out = t.update_bearing(k * STEP, origin, 0.0).unwrap();
+            assert!(
+                matches!(out, UpdateOutcome::Accepted { .. }),
+                "{k}: {out:?}"
+            );
+        }
+        assert_eq!(
+            t.status(59 * STEP),
+            TrackStatus::Confirmed,
+            "bearings count as detections"
+        );
+        let e = t.estimate().unwrap();
+        assert!((e.position.y - 2.0).abs() < 0.05, "stays on the ray: {e:?}");
+        // A bearing far off the track's is refused, and cannot start a track.
+        assert!(matches!(
+            t.update_bearing(60 * STEP, origin, 1.0).unwrap(),
+            UpdateOutcome::Rejected { .. }
+        ));
+        let mut empty = Track::new(TrackParams::default()).unwrap();
+        assert!(matches!(
+            empty.update_bearing(0, origin, 0.0).unwrap(),
+            UpdateOutcome::Rejected { .. }
         ));
     }
 
