@@ -7,6 +7,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 RAM_BUDGET_BYTES=$((64 * 1024))
+# Flash: code, constants (the fixture is 27 KB of them) and initialised data.
+FLASH_BUDGET_BYTES=$((320 * 1024))
 out=target/firmware
 mkdir -p "$out"
 
@@ -37,5 +39,11 @@ ram=$((data + bss + stack))
 echo "sizes: .text $text B, .rodata $rodata B, .data $data B, .bss $bss B; stack high water $stack B; RAM used $ram B of $RAM_BUDGET_BYTES B"
 if [ "$ram" -gt "$RAM_BUDGET_BYTES" ]; then
   echo "FAIL: RAM (.data + .bss + stack) exceeds the budget"
+  exit 1
+fi
+flash=$((text + rodata + data))
+echo "flash used $flash B of $FLASH_BUDGET_BYTES B"
+if [ "$flash" -gt "$FLASH_BUDGET_BYTES" ]; then
+  echo "FAIL: flash (.text + .rodata + .data) exceeds the budget"
   exit 1
 fi

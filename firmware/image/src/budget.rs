@@ -2,11 +2,9 @@
 //! Figures measured under QEMU with `-icount shift=0` are in docs/benchmarks.md.
 
 /// Instructions for one whole cycle (pairing, track, reference, one NMPC solve, MAVLink
-/// packing and signing). The goal is ≤ 1 M per solve (under 2 ms at 480 MHz on a
-/// PX4-class STM32H7); the default NMPC settings measure 1.8 M median and 3.3 M worst
-/// (docs/benchmarks.md), so this guard sits above the worst case until the solver is
-/// made cheaper: it catches regressions, it does not yet prove the goal.
-pub const CYCLE_INSTRUCTIONS: u32 = 4_000_000;
+/// packing and signing): the goal of ≤ 1 M per solve, under 2 ms at 480 MHz on a
+/// PX4-class STM32H7. Measured worst case: 919,480 (docs/benchmarks.md).
+pub const CYCLE_INSTRUCTIONS: u32 = 1_000_000;
 
 /// Instructions for one pairing of the fixture's centroids.
 pub const PAIRING_INSTRUCTIONS: u32 = 50_000;
