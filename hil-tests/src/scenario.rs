@@ -134,14 +134,13 @@ impl Scenario {
     }
 }
 
-/// The LiDAR mode the scenarios use: an OS0-32 in 512x10 with Ouster's azimuth window
-/// set to the forward 120° (the camera sees the forward 90°; points outside the
-/// window are zero, as the sensor reports them with a window set). This keeps the logs
-/// (about 1.5 MB per simulated second) and CI small; the sensor model supports every
-/// OS0 mode.
+/// The LiDAR mode the scenarios use: an OS0-32 in 512x10, full circle. This keeps
+/// the logs and CI small; the sensor model supports every OS0 mode and Ouster's
+/// azimuth window (a forward 120° window lost the person at every sharp turn into
+/// the roundel, where only the LiDAR-only case can keep the track).
 pub fn ci_lidar() -> LidarConfig {
     let mut c = LidarConfig::os0(32, 512, 10.0);
-    c.azimuth_window_deg = Some((300.0, 60.0));
+    c.azimuth_window_deg = None;
     c
 }
 

@@ -76,26 +76,16 @@ scenario_test!(demo, "demo");
 scenario_test!(
     route_b_a,
     "route-b-a",
-    known_failure =
-        "pipeline: 1.30 m once, then the person is lost at the roundel and a sign taken for them"
+    known_failure = "pipeline: 1.31 m for 0.9 s once on the 286 m (the person stops; NMPC)"
 );
-scenario_test!(
-    route_a_c,
-    "route-a-c",
-    known_failure = "pipeline: the person is lost early and not re-acquired"
-);
+scenario_test!(route_a_c, "route-a-c");
 scenario_test!(
     route_c_a_b,
     "route-c-a-b",
-    known_failure =
-        "pipeline: 0.88 m when the person turns round at A and passes the robot; later lost"
+    known_failure = "pipeline: the person is lost after turning round at A and passing the robot"
 );
 scenario_test!(camera_dropout, "camera-dropout");
-scenario_test!(
-    lidar_dropout,
-    "lidar-dropout",
-    known_failure = "pipeline: the person is lost in the camera-only case and not re-acquired"
-);
+scenario_test!(lidar_dropout, "lidar-dropout");
 scenario_test!(glare, "glare");
 scenario_test!(sign_occlusion, "sign-occlusion");
 scenario_test!(second_lidar, "second-lidar");
