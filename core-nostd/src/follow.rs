@@ -115,6 +115,10 @@ pub const DISTRACTOR_RADIUS: f32 = 0.6;
 /// How long a distractor is remembered after it was last seen, µs.
 pub const DISTRACTOR_MEMORY_US: TimeUs = 120_000_000;
 
+/// A track without a detection for longer than this is coasting: its gate has grown, so
+/// remembered distractors are kept out of it, µs.
+const COASTING_US: TimeUs = 300_000;
+
 /// A fused candidate farther than this from the tracked person is remembered as a distractor, metres.
 const DISTRACTOR_MIN_SEPARATION: f32 = 1.0;
 
@@ -259,7 +263,7 @@ impl Tracker {
         let candidates = groups(&paired, lidar, &lidar_world, radius, true);
         let tracking = self.track.position();
         let mut chosen = match tracking {
-            Some(_) => self.select(&candidates),
+            Some(_) => self.select(&candidates, t_us),
             None => {
                 // Re-acquiring: never a reflector remembered as a distractor.
                 let mut fresh: Vec<Chosen, CAPACITY> = Vec::new();
@@ -287,7 +291,7 @@ impl Tracker {
             for j in (0..lidar.len()).filter(|&j| pairing.event_for(j).is_none()) {
                 let _ = lone.push(j);
             }
-            chosen = self.select(&groups(&lone, lidar, &lidar_world, radius, false));
+            chosen = self.select(&groups(&lone, lidar, &lidar_world, radius, false), t_us);
         }
         let mut observation = Observation::None;
         let mut camera_event = None;
@@ -346,14 +350,27 @@ impl Tracker {
     }
 
     /// The candidate the track's gate accepts, nearest its prediction.
-    fn select(&self, candidates: &Vec<Chosen, CAPACITY>) -> Option<Chosen> {
+    ///
+    /// While the track coasts (no detection for 0.3 s) its gate widens with the
+    /// prediction's uncertainty; then a reflector remembered as a distractor is never
+    /// taken (the person is not a sign).
+    fn select(&self, candidates: &Vec<Chosen, CAPACITY>, t_us: TimeUs) -> Option<Chosen> {
+        let coasting = self
+            .track
+            .since_last_hit_us()
+            .is_some_and(|a| a > COASTING_US);
+        let mut kept: Vec<Chosen, CAPACITY> = Vec::new();
         let mut worlds: Vec<Point3, CAPACITY> = Vec::new();
         for c in candidates {
+            if coasting && self.near_distractor(c.world.xy(), t_us) {
+                continue;
+            }
             let _ = worlds.push(c.world);
+            let _ = kept.push(c.clone());
         }
         self.track
             .select(&worlds)
-            .and_then(|i| candidates.get(i).cloned())
+            .and_then(|i| kept.get(i).cloned())
     }
 }
 
@@ -777,6 +794,32 @@ mod tests {
         let (pe, pl) = see(&p, &pose, Point3::new(3.5, -1.5, 1.2));
         let out = f.step(t, &pose, &[se, pe], &[sl, pl]).unwrap();
         assert_eq!(out.decision.chosen.map(|c| c.clusters[0]), Some(1));
+    }
+
+    #[test]
+    fn a_coasting_track_does_not_drift_onto_a_remembered_sign() {
+        let p = params();
+        let mut f = Follower::<H>::new(p).unwrap();
+        let pose = Pose2::new(0.0, 0.0, 0.0);
+        let sign = Point3::new(6.0, 1.5, 1.45);
+        let mut t = 0;
+        for _ in 0..10 {
+            let (pe, pl) = see(&p, &pose, Point3::new(4.0, 0.0, 1.2));
+            let (se, sl) = see(&p, &pose, sign);
+            f.step(t, &pose, &[pe, se], &[pl, sl]).unwrap();
+            t += 100_000;
+        }
+        // The person is out of sight for a second: the grown gate would reach the sign.
+        for _ in 0..10 {
+            let (se, sl) = see(&p, &pose, sign);
+            let out = f.step(t, &pose, &[se], &[sl]).unwrap();
+            assert!(
+                out.decision.chosen.is_none(),
+                "took the sign: {:?}",
+                out.decision.chosen
+            );
+            t += 100_000;
+        }
     }
 
     #[test]

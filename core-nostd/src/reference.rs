@@ -4,7 +4,7 @@
 //! | sensors this cycle | reference |
 //! |---|---|
 //! | camera and LiDAR (a fused pair) | position: a point on the robot–person line, `standoff` short of the person, facing them |
-//! | camera only | bearing: a point ahead along the camera's bearing, short of the last known range minus the standoff |
+//! | camera only | bearing: a point ahead along the camera's bearing, the standoff short of the track's range (a short step when no range is known) |
 //! | LiDAR only (the track's gated cluster) | turn towards it in place, backing off if closer than the standoff |
 //! | neither | follow the track's prediction while it coasts, then hold the pose where the person was lost |
 
@@ -94,8 +94,8 @@ pub struct PersonEstimate {
 pub struct ReferenceParams {
     /// Distance to keep from the person, metres (default 1.5).
     pub standoff: f32,
-    /// How far ahead along the bearing a camera-only reference is placed when the
-    /// range is unknown, metres (default 0.5).
+    /// How far ahead along the bearing a camera-only reference is placed when no track
+    /// gives the range, metres (default 0.5).
     pub camera_only_step: f32,
 }
 
@@ -196,12 +196,10 @@ impl ReferenceLogic {
                 finite(bearing, "camera bearing")?;
                 let heading = wrap_angle(robot.yaw + bearing);
                 let (s, c) = libm::sincosf(heading);
-                // The last known range bounds how far ahead the point may go.
+                // With a track (kept on the camera's ray by bearing updates) the point goes
+                // to the standoff short of its range; with no range at all, a short step.
                 let step = match track {
-                    Some(t) => {
-                        let r = t.position.distance(robot.position());
-                        (r - standoff).clamp(0.0, self.params.camera_only_step)
-                    }
+                    Some(t) => (t.position.distance(robot.position()) - standoff).max(0.0),
                     None => self.params.camera_only_step,
                 };
                 Reference {
@@ -338,6 +336,10 @@ mod tests {
         let t = est(1.0, 2.7);
         let r = logic().update(&robot, &obs, Some(&t)).unwrap();
         assert!((r.goal.position().distance(robot.position()) - 0.2).abs() < 1e-5);
+        // Far: the point goes to the standoff short of the track's range.
+        let t = est(1.0, 5.5);
+        let r = logic().update(&robot, &obs, Some(&t)).unwrap();
+        assert!((r.goal.position().distance(robot.position()) - 3.0).abs() < 1e-5);
         // Closer than the standoff: no step at all.
         let t = est(1.0, 2.0);
         let r = logic().update(&robot, &obs, Some(&t)).unwrap();

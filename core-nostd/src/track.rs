@@ -153,6 +153,12 @@ impl Track {
         }
     }
 
+    /// Time since the last accepted detection, µs (`None` when empty).
+    pub fn since_last_hit_us(&self) -> Option<TimeUs> {
+        self.active
+            .then(|| self.t_us.saturating_sub(self.last_hit_us))
+    }
+
     /// Drops the track (e.g. after an odometry jump invalidated the world frame).
     pub fn clear(&mut self) {
         self.active = false;
