@@ -76,13 +76,13 @@ scenario_test!(demo, "demo");
 scenario_test!(
     route_b_a,
     "route-b-a",
-    known_failure = "pipeline: 1.31 m for 0.9 s once on the 286 m (the person stops; NMPC)"
+    known_failure = "pipeline: 1.35 m for 0.8 s once on the 286 m (the person stops; NMPC)"
 );
 scenario_test!(route_a_c, "route-a-c");
 scenario_test!(
     route_c_a_b,
     "route-c-a-b",
-    known_failure = "pipeline: the person is lost after turning round at A and passing the robot"
+    known_failure = "pipeline: 0.25 m when the person turns round at A in the dead-end and walks back past the robot"
 );
 scenario_test!(camera_dropout, "camera-dropout");
 scenario_test!(lidar_dropout, "lidar-dropout");
@@ -92,14 +92,14 @@ scenario_test!(second_lidar, "second-lidar");
 scenario_test!(
     mavlink_loss,
     "mavlink-loss",
-    known_failure =
-        "pipeline: lost heartbeats stop the robot, then the track re-acquires a wall sign"
+    known_failure = "bridge: a lost 1 Hz heartbeat exceeds the 1.5 s timeout and stops the robot; it falls behind (30 of 40 m)"
 );
 scenario_test!(odometry_jump, "odometry-jump");
 scenario_test!(
     link_loss,
     "link-loss",
-    known_failure = "pipeline: after the 3 s stop the track re-acquires a wall sign"
+    known_failure =
+        "pipeline: after the 3 s stop, 11 cycles fused on a wall sign before the track recovers"
 );
 
 #[test]
