@@ -15,7 +15,7 @@ use subtrack_hil::scenario;
 /// person is slower than the robot can back away, closest 0.56 m. Run with
 /// `--include-ignored` to check a fix.
 #[test]
-#[ignore = "pipeline: 4 of 50 seeds violate the standoff (closest 0.56 m); see README"]
+#[ignore = "pipeline: 4 of 50 seeds violate the standoff (closest 0.63 m); see README"]
 fn random_routes_keep_the_standoff_and_never_command_nan() {
     let n: u64 = std::env::var("SUBTRACK_SWEEP_SEEDS")
         .ok()
