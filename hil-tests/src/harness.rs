@@ -42,7 +42,7 @@ use subtrack_core::frames::SensorRig;
 use subtrack_core::nmpc::NmpcParams;
 use subtrack_perception::events::evt3::Encoder;
 use subtrack_perception::fusion::events::{EventParams, PacketDetector};
-use subtrack_perception::fusion::{Command, ControlOutput, Controller};
+use subtrack_perception::fusion::{ControlOutput, Controller};
 use subtrack_perception::fusion::{CycleOutput, FusionNode, FusionParams, Input, default_rig};
 use subtrack_perception::lidar::cloud::{OUSTER_POINT_STEP, ouster_fields};
 use subtrack_perception::replay::{McapLogWriter, WriteError};
@@ -540,30 +540,14 @@ impl Controller for FollowController {
         pose: &Pose2,
         reference: &subtrack_core::reference::Reference,
     ) -> Result<ControlOutput, subtrack_core::CoreError> {
-        use subtrack_core::nmpc::{SolveStatus, Target};
+        use subtrack_core::nmpc::Target;
         let target = Target {
             standoff: self.standoff.min(reference.standoff),
             ..Target::from(reference)
         };
         let sol = self.nmpc.solve(pose, self.u_prev, &target)?;
         self.u_prev = sol.command;
-        Ok(ControlOutput {
-            command: Command {
-                v: sol.command.v,
-                omega: sol.command.omega,
-            },
-            path: sol
-                .states
-                .iter()
-                .map(|s| Pose2::new(s.x, s.y, subtrack_core::wrap_angle(s.yaw)))
-                .collect(),
-            status: match sol.status {
-                SolveStatus::Converged => "converged",
-                SolveStatus::IterationLimit => "iteration_limit",
-                SolveStatus::Infeasible => "infeasible",
-                SolveStatus::NumericalError => "numerical_error",
-            },
-        })
+        Ok(ControlOutput::from_solution(&sol))
     }
 }
 

@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 use serde::{Deserialize, Serialize};
-use subtrack_core::nmpc::{Nmpc, NmpcParams, RealField, Solution, SolveStatus, Target, Twist};
+use subtrack_core::nmpc::{Nmpc, NmpcParams, RealField, Solution, Target, Twist};
 use subtrack_core::reference::{
     Case, Observation, PersonEstimate, PersonPrediction, ReferenceLogic, ReferenceParams,
 };
@@ -364,15 +364,6 @@ fn target(p: &Problem, robot: &Pose2) -> anyhow::Result<(Target, Option<Referenc
     }
 }
 
-fn status_name(s: SolveStatus) -> &'static str {
-    match s {
-        SolveStatus::Converged => "converged",
-        SolveStatus::IterationLimit => "iteration_limit",
-        SolveStatus::Infeasible => "infeasible",
-        SolveStatus::NumericalError => "numerical_error",
-    }
-}
-
 /// Solves with horizon `H` in scalar `T`, `repeat` times from a cold start.
 fn solve<T, const H: usize>(
     params: NmpcParams,
@@ -407,7 +398,7 @@ fn output<T: Into<f64> + Copy, const H: usize>(
     let dt = p.dt as f64;
     let md: f64 = sol.min_distance.into();
     Output {
-        status: status_name(sol.status),
+        status: sol.status.name(),
         horizon: H,
         dt: p.dt,
         scalar: p.scalar.clone(),

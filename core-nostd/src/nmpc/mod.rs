@@ -239,6 +239,18 @@ pub enum SolveStatus {
     NumericalError,
 }
 
+impl SolveStatus {
+    /// A short lowercase word for logs and JSON (`converged`, `iteration_limit`, …).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Converged => "converged",
+            Self::IterationLimit => "iteration_limit",
+            Self::Infeasible => "infeasible",
+            Self::NumericalError => "numerical_error",
+        }
+    }
+}
+
 /// The result of one solve.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Solution<T, const N: usize> {

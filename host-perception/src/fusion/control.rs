@@ -24,6 +24,24 @@ pub struct ControlOutput {
     pub status: &'static str,
 }
 
+impl ControlOutput {
+    /// The output for an NMPC solution: its first command, its planned path and status.
+    pub fn from_solution<const N: usize>(sol: &subtrack_core::nmpc::Solution<f32, N>) -> Self {
+        Self {
+            command: Command {
+                v: sol.command.v,
+                omega: sol.command.omega,
+            },
+            path: sol
+                .states
+                .iter()
+                .map(|s| Pose2::new(s.x, s.y, subtrack_core::wrap_angle(s.yaw)))
+                .collect(),
+            status: sol.status.name(),
+        }
+    }
+}
+
 /// Anything that turns a reference into a command: the NMPC on the robot and in
 /// replay, a simpler law in tests.
 pub trait Controller {
@@ -147,27 +165,12 @@ impl Controller for NmpcController {
         pose: &Pose2,
         reference: &Reference,
     ) -> Result<ControlOutput, CoreError> {
-        use subtrack_core::nmpc::{SolveStatus, Target};
-        let sol = self
-            .nmpc
-            .solve(pose, self.u_prev, &Target::from(reference))?;
+        let sol = self.nmpc.solve(
+            pose,
+            self.u_prev,
+            &subtrack_core::nmpc::Target::from(reference),
+        )?;
         self.u_prev = sol.command;
-        Ok(ControlOutput {
-            command: Command {
-                v: sol.command.v,
-                omega: sol.command.omega,
-            },
-            path: sol
-                .states
-                .iter()
-                .map(|s| Pose2::new(s.x, s.y, subtrack_core::wrap_angle(s.yaw)))
-                .collect(),
-            status: match sol.status {
-                SolveStatus::Converged => "converged",
-                SolveStatus::IterationLimit => "iteration_limit",
-                SolveStatus::Infeasible => "infeasible",
-                SolveStatus::NumericalError => "numerical_error",
-            },
-        })
+        Ok(ControlOutput::from_solution(&sol))
     }
 }
