@@ -5,7 +5,7 @@
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 use subtrack_core::follow::TrackerParams;
-use subtrack_core::frames::{CameraMount, Intrinsics, LidarMount, SensorRig};
+use subtrack_core::frames::{CameraMount, Intrinsics, LidarMount, PAPER_RIG, SensorRig};
 use subtrack_core::nmpc::NmpcParams;
 use subtrack_core::reference::ReferenceParams;
 use subtrack_core::track::TrackParams;
@@ -121,19 +121,21 @@ pub struct Camera {
 
 impl Default for Camera {
     fn default() -> Self {
-        // Prophesee EVK4 (IMX636, 1280x720, 4.86 um pixels) behind a 4 mm lens.
+        let r = PAPER_RIG;
+        let k = r.intrinsics;
+        let t = r.camera.translation;
         Self {
-            width: 1280,
-            height: 720,
-            fx: 823.0,
-            fy: 823.0,
-            cx: 640.0,
-            cy: 360.0,
+            width: k.width,
+            height: k.height,
+            fx: k.fx,
+            fy: k.fy,
+            cx: k.cx,
+            cy: k.cy,
             mount: Mount {
-                x: 0.0,
-                y: 0.0,
-                z: -0.08,
-                yaw_deg: 0.0,
+                x: t.x,
+                y: t.y,
+                z: t.z,
+                yaw_deg: r.camera.yaw.to_degrees(),
             },
         }
     }
@@ -191,16 +193,17 @@ pub struct Lidar {
 
 impl Default for Lidar {
     fn default() -> Self {
+        let l = PAPER_RIG.lidar.translation;
         Self {
             model: "OS0-128".into(),
             channels: 128,
             columns: 1024,
             scan_hz: 10.0,
             mount: Mount {
-                x: 0.0,
-                y: 0.0,
-                z: 0.55,
-                yaw_deg: 0.0,
+                x: l.x,
+                y: l.y,
+                z: l.z,
+                yaw_deg: PAPER_RIG.lidar.yaw.to_degrees(),
             },
             reflector_field: ReflectorField::Reflectivity,
             reflector_threshold: 200.0,
@@ -849,6 +852,11 @@ mod tests {
         assert_eq!(cfg.lidar.columns, 1024);
         assert_eq!(cfg.camera.width, 1280);
         cfg.sensor_rig().validate().unwrap();
+        assert_eq!(
+            cfg.sensor_rig(),
+            PAPER_RIG,
+            "the example is the paper's rig"
+        );
         cfg.track_params().validate().unwrap();
         cfg.reference_params().validate().unwrap();
         cfg.tracker_params().validate().unwrap();

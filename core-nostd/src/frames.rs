@@ -77,6 +77,29 @@ pub struct SensorRig {
     pub lidar: LidarMount,
 }
 
+/// The paper's sensor head: a Prophesee EVK4 (IMX636, 1280×720, 4.86 µm pixels) behind a
+/// 4 mm lens (fx = fy = 823 px: 75° × 47° field of view) 8 cm under an Ouster OS0
+/// mounted 0.55 m up on the robot's centre, all facing forward. The defaults of the
+/// configuration, the fusion node and the firmware fixture.
+pub const PAPER_RIG: SensorRig = SensorRig {
+    intrinsics: Intrinsics {
+        fx: 823.0,
+        fy: 823.0,
+        cx: 640.0,
+        cy: 360.0,
+        width: 1280,
+        height: 720,
+    },
+    camera: CameraMount {
+        translation: Point3::new(0.0, 0.0, -0.08),
+        yaw: 0.0,
+    },
+    lidar: LidarMount {
+        translation: Point3::new(0.0, 0.0, 0.55),
+        yaw: 0.0,
+    },
+};
+
 fn rotate_z(p: Point3, yaw: f32) -> Point3 {
     let (s, c) = libm::sincosf(yaw);
     Point3::new(c * p.x - s * p.y, s * p.x + c * p.y, p.z)

@@ -27,7 +27,7 @@ use crate::lidar::{self, CloudError, Cluster, FilterStats, KeptPoint, LidarDetec
 use crate::ros::{EventPacket, PointCloud2};
 use std::collections::VecDeque;
 use subtrack_core::follow::{Tracker, TrackerParams};
-use subtrack_core::frames::{CameraMount, Intrinsics, LidarMount, SensorRig};
+use subtrack_core::frames::SensorRig;
 use subtrack_core::pairing::{CAPACITY, Pairing};
 use subtrack_core::reference::{Observation, PersonEstimate, Reference, ReferenceParams};
 use subtrack_core::track::TrackParams;
@@ -147,24 +147,7 @@ impl FusionParams {
 /// horizontal field of view) 8 cm under an Ouster OS0 mounted 0.55 m up on the robot's
 /// centre, all facing forward.
 pub fn default_rig() -> SensorRig {
-    SensorRig {
-        intrinsics: Intrinsics {
-            fx: 823.0,
-            fy: 823.0,
-            cx: 640.0,
-            cy: 360.0,
-            width: 1280,
-            height: 720,
-        },
-        camera: CameraMount {
-            translation: Point3::new(0.0, 0.0, -0.08),
-            yaw: 0.0,
-        },
-        lidar: LidarMount {
-            translation: Point3::new(0.0, 0.0, 0.55),
-            yaw: 0.0,
-        },
-    }
+    subtrack_core::frames::PAPER_RIG
 }
 
 /// One input message, timestamped in µs on the log's clock.
