@@ -6,7 +6,9 @@
 //! any other pair is [`DecodeErrorKind::UnsupportedDatType`]. The 32-bit time wraps every
 //! 2^32 us (71.6 min): a timestamp at least 2^31 below the previous one is a wrap.
 
-use super::{DecodeError, DecodeErrorKind, DecodeStats, Event, EventSink, Format, Geometry};
+use super::{
+    DecodeError, DecodeErrorKind, DecodeStats, Event, EventSink, Format, Geometry, settle,
+};
 
 /// Event type byte of CD records.
 pub const CD_TYPE: u8 = 0x0C;
@@ -172,23 +174,14 @@ impl Decoder {
         self.epoch = epoch;
         self.stats.events += n as u64;
         self.stats.time_wraps += wraps;
-        match fault {
-            None => {
-                self.pos += recs.len() as u64;
-                self.stats.bytes += recs.len() as u64;
-                Ok(())
-            }
-            Some((i, kind)) => {
-                let offset = self.pos + 8 * i as u64;
-                self.pos = offset + 8;
-                self.stats.bytes += 8 * i as u64 + 8;
-                Err(DecodeError {
-                    format: Format::Dat,
-                    offset,
-                    kind,
-                })
-            }
-        }
+        settle(
+            &mut self.pos,
+            &mut self.stats.bytes,
+            recs.len(),
+            8,
+            Format::Dat,
+            fault,
+        )
     }
 }
 

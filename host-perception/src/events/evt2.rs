@@ -16,7 +16,7 @@
 //! `TIME_HIGH` are counted in [`DecodeStats::skipped_before_time`] and dropped.
 
 use super::{
-    DecodeError, DecodeErrorKind, DecodeStats, Event, EventSink, Format, Geometry, Trigger,
+    DecodeError, DecodeErrorKind, DecodeStats, Event, EventSink, Format, Geometry, Trigger, settle,
 };
 
 /// Microseconds in one period of the 34-bit time.
@@ -203,23 +203,14 @@ impl Decoder {
         s.continued += continued;
         s.time_wraps += wraps;
         s.triggers += triggers;
-        match fault {
-            None => {
-                self.pos += words.len() as u64;
-                s.bytes += words.len() as u64;
-                Ok(())
-            }
-            Some((i, kind)) => {
-                let offset = self.pos + 4 * i as u64;
-                self.pos = offset + 4;
-                s.bytes += 4 * i as u64 + 4;
-                Err(DecodeError {
-                    format: Format::Evt2,
-                    offset,
-                    kind,
-                })
-            }
-        }
+        settle(
+            &mut self.pos,
+            &mut s.bytes,
+            words.len(),
+            4,
+            Format::Evt2,
+            fault,
+        )
     }
 }
 

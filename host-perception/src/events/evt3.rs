@@ -26,7 +26,7 @@
 //! dropped, as the camera vendor's own decoder does.
 
 use super::{
-    DecodeError, DecodeErrorKind, DecodeStats, Event, EventSink, Format, Geometry, Trigger,
+    DecodeError, DecodeErrorKind, DecodeStats, Event, EventSink, Format, Geometry, Trigger, settle,
 };
 
 /// Words per block of the fast path.
@@ -440,23 +440,14 @@ impl Decoder {
         s.continued += continued;
         s.time_wraps += wraps;
         s.triggers += triggers;
-        match fault {
-            None => {
-                self.pos += words.len() as u64;
-                s.bytes += words.len() as u64;
-                Ok(())
-            }
-            Some((i, kind)) => {
-                let offset = self.pos + 2 * i as u64;
-                self.pos = offset + 2;
-                s.bytes += 2 * i as u64 + 2;
-                Err(DecodeError {
-                    format: Format::Evt3,
-                    offset,
-                    kind,
-                })
-            }
-        }
+        settle(
+            &mut self.pos,
+            &mut s.bytes,
+            words.len(),
+            2,
+            Format::Evt3,
+            fault,
+        )
     }
 }
 

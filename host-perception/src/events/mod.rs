@@ -206,6 +206,36 @@ pub struct DecodeStats {
     pub time_wraps: u64,
 }
 
+/// Ends one decode call over `len` bytes of `word`-byte words: advances the stream
+/// position and the byte count past the words consumed (the faulty one included), and
+/// turns a fault at word `i` into an error at its absolute byte offset.
+pub(crate) fn settle(
+    pos: &mut u64,
+    bytes: &mut u64,
+    len: usize,
+    word: u64,
+    format: Format,
+    fault: Option<(usize, DecodeErrorKind)>,
+) -> Result<(), DecodeError> {
+    match fault {
+        None => {
+            *pos += len as u64;
+            *bytes += len as u64;
+            Ok(())
+        }
+        Some((i, kind)) => {
+            let offset = *pos + word * i as u64;
+            *pos = offset + word;
+            *bytes += word * i as u64 + word;
+            Err(DecodeError {
+                format,
+                offset,
+                kind,
+            })
+        }
+    }
+}
+
 /// Any of the three decoders, chosen at run time.
 #[derive(Debug, Clone)]
 pub enum AnyDecoder {
