@@ -387,8 +387,10 @@ pub struct Mavlink {
     pub setpoint_hz: f32,
     /// Whether subtrack may arm the vehicle (never implicit).
     pub arm: bool,
-    /// Autopilot heartbeat timeout, seconds.
+    /// Autopilot silence (no frame of any kind) after which motion stops, seconds.
     pub heartbeat_timeout_s: f32,
+    /// Longest wait for a HEARTBEAT while other frames still arrive, seconds.
+    pub heartbeat_stale_s: f32,
     /// Age past which perception counts as stale and the robot holds, seconds.
     pub perception_stale_s: f32,
     /// MAVLink 2 signing key as 64 hex characters; empty for no signing.
@@ -406,6 +408,7 @@ impl Default for Mavlink {
             setpoint_hz: 20.0,
             arm: false,
             heartbeat_timeout_s: 1.5,
+            heartbeat_stale_s: 5.0,
             perception_stale_s: 0.5,
             signing_key_hex: String::new(),
         }
@@ -716,6 +719,12 @@ impl RobotConfig {
             "must be >= 10 (PX4 needs > 2 Hz; the bridge streams at >= 10)",
         )?;
         positive("mavlink.heartbeat_timeout_s", m.heartbeat_timeout_s)?;
+        check(
+            m.heartbeat_stale_s.is_finite() && m.heartbeat_stale_s >= m.heartbeat_timeout_s,
+            "mavlink.heartbeat_stale_s",
+            m.heartbeat_stale_s,
+            "must be >= mavlink.heartbeat_timeout_s",
+        )?;
         positive("mavlink.perception_stale_s", m.perception_stale_s)?;
         let key_ok = m.signing_key_hex.is_empty()
             || (m.signing_key_hex.len() == 64
@@ -901,6 +910,10 @@ mod tests {
             ),
             ("[fusion]\nperson_radius = -0.1\n", "fusion.person_radius"),
             ("[mavlink]\nsetpoint_hz = 5.0\n", "mavlink.setpoint_hz"),
+            (
+                "[mavlink]\nheartbeat_timeout_s = 3.0\nheartbeat_stale_s = 2.0\n",
+                "mavlink.heartbeat_stale_s",
+            ),
             ("[mavlink]\nurl = \"tcp:1.2.3.4:5\"\n", "mavlink.url"),
             (
                 "[mavlink]\nsigning_key_hex = \"abc\"\n",

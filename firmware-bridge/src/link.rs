@@ -56,8 +56,15 @@ pub struct LinkConfig {
     pub heartbeat_period_us: u64,
     /// Period of the setpoint stream; at most [`MAX_SETPOINT_PERIOD_US`] (≥ 10 Hz).
     pub setpoint_period_us: u64,
-    /// Autopilot silence after which the link reports it lost and stops commanding motion.
+    /// Autopilot silence (no frame from it at all) after which the link reports it lost
+    /// and stops commanding motion. Any frame counts, not only HEARTBEAT: PX4 streams
+    /// ODOMETRY at 30 Hz or more, so on a lossy radio one lost 1 Hz heartbeat is not
+    /// mistaken for a dead autopilot.
     pub heartbeat_timeout_us: u64,
+    /// Longest wait for a HEARTBEAT while other frames still arrive: past it the mode
+    /// and armed state the link acts on are too old to trust, and the autopilot counts
+    /// as lost all the same (default 5 s: four 1 Hz heartbeats lost in a row).
+    pub heartbeat_stale_us: u64,
     /// Perception age beyond which the link sends a zero-velocity hold instead of the
     /// command (a perception time more than this far in the future counts as stale too).
     pub perception_timeout_us: u64,
@@ -87,6 +94,7 @@ impl Default for LinkConfig {
             heartbeat_period_us: 1_000_000,
             setpoint_period_us: 50_000,
             heartbeat_timeout_us: 1_500_000,
+            heartbeat_stale_us: 5_000_000,
             perception_timeout_us: 500_000,
             offboard_lead_us: 1_000_000,
             command_timeout_us: 500_000,
@@ -127,7 +135,9 @@ impl core::fmt::Display for ConfigError {
                 "offboard_lead_us must be at least 1000000 (PX4 wants ~1 s of setpoints)"
             }
             Self::CommandRetry => "command_attempts and command_timeout_us must be positive",
-            Self::Timeout => "heartbeat_timeout_us and perception_timeout_us must be positive",
+            Self::Timeout => {
+                "heartbeat_timeout_us and perception_timeout_us must be positive, heartbeat_stale_us at least heartbeat_timeout_us"
+            }
             Self::SameIdentity => "our system/component id must differ from the autopilot's",
             Self::Limits => "limits must be finite and positive",
         })
@@ -150,6 +160,7 @@ impl LinkConfig {
             return Err(ConfigError::CommandRetry);
         }
         if self.heartbeat_timeout_us == 0
+            || self.heartbeat_stale_us < self.heartbeat_timeout_us
             || self.perception_timeout_us == 0
             || self.mode_confirm_timeout_us == 0
         {
@@ -238,11 +249,14 @@ pub enum Event {
         /// Vehicle type.
         vehicle: MavType,
     },
-    /// No autopilot heartbeat for longer than the timeout (→ Disconnected); motion
+    /// The autopilot fell silent for longer than `heartbeat_timeout_us`, or sent no
+    /// HEARTBEAT for longer than `heartbeat_stale_us` (→ Disconnected); motion
     /// commands stopped.
     HeartbeatLost {
-        /// Time since the last heartbeat.
+        /// Time since the last frame from the autopilot.
         silent_us: u64,
+        /// Time since its last HEARTBEAT.
+        heartbeat_age_us: u64,
     },
     /// Setpoints began streaming (Connected → Streaming).
     StreamingStarted,
@@ -311,10 +325,14 @@ impl core::fmt::Display for Event {
             Self::Connected { autopilot, vehicle } => {
                 write!(f, "autopilot connected: {autopilot:?}, {vehicle:?}")
             }
-            Self::HeartbeatLost { silent_us } => write!(
+            Self::HeartbeatLost {
+                silent_us,
+                heartbeat_age_us,
+            } => write!(
                 f,
-                "autopilot heartbeat lost ({} ms silent): motion commands stopped",
-                silent_us / 1000
+                "autopilot lost ({} ms silent, last heartbeat {} ms ago): motion commands stopped",
+                silent_us / 1000,
+                heartbeat_age_us / 1000
             ),
             Self::StreamingStarted => f.write_str("setpoint stream started"),
             Self::StreamingStopped => f.write_str("setpoint stream stopped"),
@@ -499,6 +517,8 @@ pub struct Link {
     stale: bool,
     pose: Option<PoseFix>,
     last_odometry: Option<TimeUs>,
+    /// Link time of the latest frame from the autopilot, of any kind.
+    last_heard: TimeUs,
     attitude_yaw: Option<(f32, TimeUs)>,
     events: Deque<Event, EVENT_QUEUE>,
     stats: LinkStats,
@@ -520,6 +540,7 @@ impl Link {
             stale: false,
             pose: None,
             last_odometry: None,
+            last_heard: 0,
             attitude_yaw: None,
             events: Deque::new(),
             stats: LinkStats::default(),
@@ -680,6 +701,7 @@ impl Link {
             self.stats.foreign += 1;
             return Err(Ignored::Foreign);
         }
+        self.last_heard = self.last_heard.max(t);
         let r = self.handle_message(t, &frame.message);
         if r == Err(Ignored::Invalid) {
             self.stats.invalid += 1;
@@ -932,13 +954,19 @@ impl Link {
         // Supervision first: a silent autopilot stops everything that commands motion.
         if self.state != LinkState::Disconnected
             && let Some(ap) = self.autopilot
-            && t.saturating_sub(ap.at_us) > self.cfg.heartbeat_timeout_us
         {
-            self.state = LinkState::Disconnected;
-            self.entry = Entry::Idle;
-            self.push_event(Event::HeartbeatLost {
-                silent_us: t.saturating_sub(ap.at_us),
-            });
+            let silent_us = t.saturating_sub(self.last_heard.max(ap.at_us));
+            let heartbeat_age_us = t.saturating_sub(ap.at_us);
+            if silent_us > self.cfg.heartbeat_timeout_us
+                || heartbeat_age_us > self.cfg.heartbeat_stale_us
+            {
+                self.state = LinkState::Disconnected;
+                self.entry = Entry::Idle;
+                self.push_event(Event::HeartbeatLost {
+                    silent_us,
+                    heartbeat_age_us,
+                });
+            }
         }
         if t >= self.next_heartbeat {
             let _ = out.messages.push(Self::heartbeat_message());

@@ -145,6 +145,10 @@ fn config_rules_are_enforced() {
         bad(|c| c.heartbeat_timeout_us = 0),
         Some(ConfigError::Timeout)
     );
+    assert_eq!(
+        bad(|c| c.heartbeat_stale_us = 1_000_000),
+        Some(ConfigError::Timeout)
+    );
 }
 
 #[test]
@@ -215,10 +219,70 @@ fn connected_to_disconnected_after_heartbeat_timeout() {
     assert_eq!(
         p.events.as_slice(),
         &[Event::HeartbeatLost {
-            silent_us: 1_500_001
+            silent_us: 1_500_001,
+            heartbeat_age_us: 1_500_001,
         }]
     );
     assert_eq!(l.state(), LinkState::Disconnected);
+}
+
+fn ap_odometry() -> Frame {
+    ap_frame(MavMessage::ODOMETRY(ODOMETRY_DATA {
+        q: [1.0, 0.0, 0.0, 0.0],
+        frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
+        child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
+        ..Default::default()
+    }))
+}
+
+#[test]
+fn a_lost_heartbeat_is_not_a_lost_autopilot_while_other_frames_arrive() {
+    // A lossy radio drops one 1 Hz heartbeat: 2 s between heartbeats, but ODOMETRY
+    // keeps arriving, so the link stays up.
+    let mut l = connected(LinkConfig::default());
+    l.poll(0);
+    for k in 1..=40 {
+        let t = k * 50 * MS;
+        l.handle_frame(t, &ap_odometry()).unwrap();
+        assert!(l.poll(t).events.is_empty(), "at {t} us");
+    }
+    assert_eq!(l.state(), LinkState::Connected);
+    // Foreign frames do not keep it alive: 1.5 s of only those and it is lost.
+    let mut foreign = ap_odometry();
+    foreign.system_id = 2;
+    for k in 1..=31 {
+        let t = 2 * S + k * 50 * MS;
+        let _ = l.handle_frame(t, &foreign);
+        l.poll(t);
+    }
+    assert_eq!(l.state(), LinkState::Disconnected);
+}
+
+#[test]
+fn frames_without_heartbeats_keep_the_link_only_until_the_heartbeat_is_stale() {
+    let mut l = connected(LinkConfig::default());
+    l.poll(0);
+    let mut lost = None;
+    for k in 1..=200 {
+        let t = k * 50 * MS;
+        l.handle_frame(t, &ap_odometry()).unwrap();
+        if let Some(Event::HeartbeatLost {
+            silent_us,
+            heartbeat_age_us,
+        }) = l.poll(t).events.first().cloned()
+        {
+            lost = Some((t, silent_us, heartbeat_age_us));
+            break;
+        }
+    }
+    assert_eq!(lost, Some((5_050_000, 0, 5_050_000)));
+    assert_eq!(l.state(), LinkState::Disconnected);
+    // Odometry alone does not reconnect; the next heartbeat does.
+    l.handle_frame(5_100_000, &ap_odometry()).unwrap();
+    assert_eq!(l.state(), LinkState::Disconnected);
+    l.handle_frame(5_150_000, &ap_heartbeat(Px4Mode::HOLD, false))
+        .unwrap();
+    assert_eq!(l.state(), LinkState::Connected);
 }
 
 #[test]

@@ -290,14 +290,13 @@ fn lost_acks_are_retried_and_exhausted_retries_time_out() {
 #[test]
 fn twenty_percent_packet_loss_still_reaches_offboard() {
     let server = SimServer::start(SimConfig::default(), 20);
-    // At 1 Hz heartbeats a 20 % loss drops a heartbeat every few seconds: the default
-    // 1.5 s timeout would (rightly) trip, so a lossy link gets 3.5 s (three in a row lost).
+    // At 1 Hz a 20 % loss drops a heartbeat every few seconds; the default timeouts
+    // hold because every frame from the autopilot (30 Hz ODOMETRY) shows it is alive.
     let mut b = bridge(
         &server,
         LinkConfig {
             command_timeout_us: 200_000,
             command_attempts: 10,
-            heartbeat_timeout_us: 3_500_000,
             ..Default::default()
         },
     );

@@ -89,11 +89,7 @@ scenario_test!(lidar_dropout, "lidar-dropout");
 scenario_test!(glare, "glare");
 scenario_test!(sign_occlusion, "sign-occlusion");
 scenario_test!(second_lidar, "second-lidar");
-scenario_test!(
-    mavlink_loss,
-    "mavlink-loss",
-    known_failure = "bridge: a lost 1 Hz heartbeat exceeds the 1.5 s timeout and stops the robot; it falls behind (30 of 40 m)"
-);
+scenario_test!(mavlink_loss, "mavlink-loss");
 scenario_test!(odometry_jump, "odometry-jump");
 scenario_test!(
     link_loss,

@@ -46,6 +46,7 @@ pub fn link_config(cfg: &RobotConfig) -> Result<LinkConfig> {
         autopilot_component_id: m.autopilot_component_id,
         setpoint_period_us: (1e6 / f64::from(m.setpoint_hz)) as u64,
         heartbeat_timeout_us: (f64::from(m.heartbeat_timeout_s) * 1e6) as u64,
+        heartbeat_stale_us: (f64::from(m.heartbeat_stale_s) * 1e6) as u64,
         perception_timeout_us: (f64::from(m.perception_stale_s) * 1e6) as u64,
         arm: m.arm,
         signing,
