@@ -257,6 +257,8 @@ pub struct Fusion {
     pub camera_only_step: f32,
     /// Largest time between an event window and a LiDAR scan that are fused, ms.
     pub max_sync_ms: f32,
+    /// Odometry older than this makes a cycle's pose stale (no track update, stop), ms.
+    pub pose_timeout_ms: f32,
 }
 
 impl Default for Fusion {
@@ -268,6 +270,7 @@ impl Default for Fusion {
             standoff: 1.5,
             camera_only_step: 0.5,
             max_sync_ms: 100.0,
+            pose_timeout_ms: 500.0,
         }
     }
 }
@@ -628,6 +631,7 @@ impl RobotConfig {
         positive("fusion.standoff", f.standoff)?;
         non_negative("fusion.camera_only_step", f.camera_only_step)?;
         positive("fusion.max_sync_ms", f.max_sync_ms)?;
+        positive("fusion.pose_timeout_ms", f.pose_timeout_ms)?;
         let t = &self.track;
         positive("track.accel_noise", t.accel_noise)?;
         positive("track.meas_sigma", t.meas_sigma)?;

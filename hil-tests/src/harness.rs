@@ -1248,6 +1248,7 @@ fn score(
         estimate,
         fused: c.target.as_ref().is_some_and(|t| t.fused),
         command_finite: cmd.v.is_finite() && cmd.omega.is_finite(),
+        pose_stale: c.pose_stale,
     }
 }
 

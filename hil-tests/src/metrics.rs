@@ -47,6 +47,9 @@ pub struct CycleSample {
     pub fused: bool,
     /// The command was finite.
     pub command_finite: bool,
+    /// The pipeline's odometry was stale: it withheld detections on purpose (not
+    /// counted in the recall, counted in [`Metrics::pose_stale_cycles`]).
+    pub pose_stale: bool,
 }
 
 /// Detections and visible cycles in one section.
@@ -96,8 +99,13 @@ pub struct Metrics {
     pub target_rmse_m: f64,
     /// Cycles with a target farther than the false-target radius from the person.
     pub false_targets: u64,
+    /// When the first false targets happened (simulated seconds, at most
+    /// [`FALSE_TIMES_KEPT`]), to find them in the log.
+    pub false_target_times_s: Vec<f64>,
     /// Fusion cycles.
     pub cycles: u64,
+    /// Cycles with stale odometry, in which the pipeline located nobody on purpose.
+    pub pose_stale_cycles: u64,
     /// Cycles where both sensors located the person.
     pub fused_cycles: u64,
     /// Non-finite commands out of the controller.
@@ -125,6 +133,8 @@ pub struct Timing {
 pub const MATCH_RADIUS_M: f64 = 0.5;
 /// Radius beyond which a target counts as false, metres.
 pub const FALSE_RADIUS_M: f64 = 1.0;
+/// How many false-target times [`Metrics::false_target_times_s`] keeps.
+pub const FALSE_TIMES_KEPT: usize = 20;
 
 /// Inputs to [`compute`] besides the samples.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -186,6 +196,8 @@ pub fn compute(
     let mut all = Recall::default();
     let (mut e2, mut ne) = (0.0, 0u64);
     let mut false_targets = 0;
+    let mut pose_stale_cycles = 0;
+    let mut false_target_times_s = Vec::new();
     let mut nan = 0;
     let mut fused = 0;
     for c in cycles {
@@ -198,6 +210,9 @@ pub fn compute(
         let err = c.estimate.map(|e| e.dist(c.truth));
         if err.is_some_and(|e| e > FALSE_RADIUS_M) {
             false_targets += 1;
+            if false_target_times_s.len() < FALSE_TIMES_KEPT {
+                false_target_times_s.push(c.t);
+            }
         }
         if let Some(e) = err
             && e <= MATCH_RADIUS_M
@@ -205,7 +220,10 @@ pub fn compute(
             e2 += e * e;
             ne += 1;
         }
-        if c.have_scan && c.visible {
+        if c.pose_stale {
+            pose_stale_cycles += 1;
+        }
+        if c.have_scan && c.visible && !c.pose_stale {
             let hit = err.is_some_and(|e| e <= MATCH_RADIUS_M);
             for r in [
                 recall.entry(c.section.key().to_string()).or_default(),
@@ -240,7 +258,9 @@ pub fn compute(
         recall_all: all,
         target_rmse_m: rms(e2, ne),
         false_targets,
+        false_target_times_s,
         cycles: cycles.len() as u64,
+        pose_stale_cycles,
         fused_cycles: fused,
         nan_commands: nan,
         mavlink_dropped: 0,
@@ -308,11 +328,30 @@ impl Metrics {
             "target RMSE vs bands' centroid",
             format!("{:.3} m", self.target_rmse_m),
         );
-        row("false targets", format!("{}", self.false_targets));
+        match (
+            self.false_target_times_s.first(),
+            self.false_target_times_s.last(),
+        ) {
+            (Some(a), Some(b)) => row(
+                "false targets",
+                format!(
+                    "{} (first at {a:.1} s; the {}th at {b:.1} s)",
+                    self.false_targets,
+                    self.false_target_times_s.len()
+                ),
+            ),
+            _ => row("false targets", format!("{}", self.false_targets)),
+        }
         row(
             "fusion cycles (fused)",
             format!("{} ({})", self.cycles, self.fused_cycles),
         );
+        if self.pose_stale_cycles > 0 {
+            row(
+                "cycles with stale odometry",
+                format!("{} (no detection, stop)", self.pose_stale_cycles),
+            );
+        }
         row("NaN commands", format!("{}", self.nan_commands));
         row(
             "MAVLink datagrams dropped",
@@ -388,12 +427,22 @@ mod tests {
             estimate: est,
             fused: est.is_some(),
             command_finite: true,
+            pose_stale: false,
+        };
+        let blind = CycleSample {
+            t: 2.0,
+            pose_stale: true,
+            ..c(None, true, Section::Entrance)
         };
         let cycles = vec![
             c(Some(V2::new(0.3, 0.0)), true, Section::Entrance),
             c(None, true, Section::Entrance),
             c(Some(V2::new(0.1, 0.0)), true, Section::Roundel),
-            c(Some(V2::new(5.0, 0.0)), false, Section::Roundel),
+            CycleSample {
+                t: 1.5,
+                ..c(Some(V2::new(5.0, 0.0)), false, Section::Roundel)
+            },
+            blind,
         ];
         let p = MetricParams {
             standoff: 1.5,
@@ -406,6 +455,9 @@ mod tests {
         assert_eq!(m.recall["entrance"].detected, 1);
         assert!((m.recall["roundel"].recall - 1.0).abs() < 1e-12);
         assert_eq!(m.false_targets, 1);
+        assert_eq!(m.false_target_times_s, [1.5]);
+        // A cycle blind on purpose (stale odometry) is counted apart, not as a miss.
+        assert_eq!(m.pose_stale_cycles, 1);
         assert!((m.target_rmse_m - (0.05f64).sqrt()).abs() < 1e-9);
         assert!(m.table(None).contains("false targets"));
     }

@@ -91,12 +91,7 @@ scenario_test!(sign_occlusion, "sign-occlusion");
 scenario_test!(second_lidar, "second-lidar");
 scenario_test!(mavlink_loss, "mavlink-loss");
 scenario_test!(odometry_jump, "odometry-jump");
-scenario_test!(
-    link_loss,
-    "link-loss",
-    known_failure =
-        "pipeline: after the 3 s stop, 11 cycles fused on a wall sign before the track recovers"
-);
+scenario_test!(link_loss, "link-loss");
 
 #[test]
 fn every_scenario_has_a_test() {

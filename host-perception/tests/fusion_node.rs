@@ -363,3 +363,41 @@ fn bad_inputs_are_errors_and_the_node_goes_on() {
     };
     assert!(FusionNode::new(bad_params, Scripted(BTreeMap::new()), Pursuit::default()).is_err());
 }
+
+#[test]
+fn stale_odometry_withholds_detections_from_the_track_and_stops() {
+    // Odometry for scans 0..5 and again from scan 12; the vest is seen throughout.
+    let scans = 16;
+    let mut script = BTreeMap::new();
+    for k in 0..scans {
+        script.insert(k, vec![window(k, &[VEST])]);
+    }
+    let mut n = node(FusionParams::default(), script);
+    let mut out = Vec::new();
+    for k in 0..scans {
+        let t = k * P;
+        if !(5..12).contains(&k) {
+            n.push(Input::Pose(t, Pose2::new(0.0, 0.0, 0.0)), &mut out)
+                .unwrap();
+        }
+        n.push(Input::Events(t, &packet(k)), &mut out).unwrap();
+        n.push(Input::Cloud(t, &cloud(t, &[VEST])), &mut out)
+            .unwrap();
+    }
+    n.finish(&mut out).unwrap();
+    assert_eq!(out.len(), scans as usize);
+    for (k, c) in out.iter().enumerate() {
+        // The cycle of scan k is at its middle; the newest pose is scan 4's until 12.
+        let stale = (9..12).contains(&k);
+        assert_eq!(c.pose_stale, stale, "scan {k}");
+        if stale {
+            assert!(c.target.is_none(), "scan {k}: {:?}", c.target);
+            assert_eq!(c.observation, Observation::None);
+            assert_eq!((c.control.command.v, c.control.command.omega), (0.0, 0.0));
+            assert_eq!(c.control.status, "pose_stale");
+            assert!(c.track.is_some_and(|t| t.coasting), "the track coasts");
+        } else {
+            assert!(c.target.as_ref().is_some_and(|t| t.fused), "scan {k}");
+        }
+    }
+}

@@ -83,6 +83,7 @@ pub fn replay_config(cfg: &RobotConfig) -> ReplayConfig {
             scan_period_us: period_us,
             align_tolerance_us: (f64::from(cfg.fusion.max_sync_ms) * 1e3).round() as u64,
             lidar_silence_us: 3 * period_us,
+            pose_timeout_us: (f64::from(cfg.fusion.pose_timeout_ms) * 1e3).round() as u64,
         },
         events,
         ..ReplayConfig::default()

@@ -110,6 +110,19 @@ impl PoseHistory {
         true
     }
 
+    /// How far the pose at `t_us` is from a measured one: the time since the latest
+    /// sample at or before `t_us` (or, before the first sample, the time to it).
+    /// Samples after `t_us` do not shorten it: a pose interpolated across a gap in the
+    /// odometry is a guess.
+    pub fn age_us(&self, t_us: TimeUs) -> Option<TimeUs> {
+        let first = self.samples.front()?.0;
+        let i = self.samples.partition_point(|(t, _)| *t <= t_us);
+        Some(match i {
+            0 => first - t_us,
+            _ => t_us - self.samples[i - 1].0,
+        })
+    }
+
     /// Whether any pose has been received.
     pub fn is_empty(&self) -> bool {
         self.samples.is_empty()
@@ -175,5 +188,18 @@ mod tests {
         assert_eq!(h.at(50).unwrap().x, 0.0);
         assert_eq!(h.at(500).unwrap().x, 1.0);
         assert!(!h.push(150, Pose2::default()));
+    }
+
+    #[test]
+    fn pose_age_counts_from_the_sample_before() {
+        let mut h = PoseHistory::new(8);
+        assert_eq!(h.age_us(10), None);
+        h.push(100, Pose2::default());
+        h.push(1_000, Pose2::default());
+        assert_eq!(h.age_us(40), Some(60));
+        assert_eq!(h.age_us(100), Some(0));
+        // Inside the gap the age grows even though a later sample exists.
+        assert_eq!(h.age_us(900), Some(800));
+        assert_eq!(h.age_us(1_300), Some(300));
     }
 }

@@ -25,6 +25,15 @@ pub struct ControlOutput {
 }
 
 impl ControlOutput {
+    /// A zero-velocity command with no plan, and why.
+    pub fn stop(status: &'static str) -> Self {
+        Self {
+            command: Command { v: 0.0, omega: 0.0 },
+            path: Vec::new(),
+            status,
+        }
+    }
+
     /// The output for an NMPC solution: its first command, its planned path and status.
     pub fn from_solution<const N: usize>(sol: &subtrack_core::nmpc::Solution<f32, N>) -> Self {
         Self {

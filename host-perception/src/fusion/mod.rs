@@ -109,6 +109,12 @@ pub struct FusionParams {
     pub align_tolerance_us: TimeUs,
     /// With no scan for this long, event windows are processed alone, µs.
     pub lidar_silence_us: TimeUs,
+    /// A cycle whose newest odometry is older than this has a stale pose, µs (default
+    /// 0.5 s; odometry normally arrives at 30 Hz or more). Its detections are not fed
+    /// to the track, which would otherwise be placed from where the robot was, and the
+    /// command is a stop: the autopilot link is the usual cause, and the bridge stops
+    /// commanding on its own heartbeat timeout later.
+    pub pose_timeout_us: TimeUs,
 }
 
 impl Default for FusionParams {
@@ -124,6 +130,7 @@ impl Default for FusionParams {
             scan_period_us: 100_000,
             align_tolerance_us: 100_000,
             lidar_silence_us: 300_000,
+            pose_timeout_us: 500_000,
         }
     }
 }
@@ -183,6 +190,9 @@ pub struct CycleOutput {
     pub pose: Pose2,
     /// Whether `pose` came from odometry.
     pub have_pose: bool,
+    /// Whether the odometry at the cycle's time was older than [`FusionParams::pose_timeout_us`]:
+    /// this cycle's detections were withheld from the track and the command is a stop.
+    pub pose_stale: bool,
     /// The event window used, if any.
     pub window: Option<EventWindow>,
     /// Bearings of the window's clusters, radians.
@@ -461,6 +471,10 @@ impl<E: EventSource, C: Controller> FusionNode<E, C> {
         };
         let have_pose = !self.poses.is_empty();
         let pose = self.poses.at(t_us).unwrap_or_default();
+        let pose_stale = self
+            .poses
+            .age_us(t_us)
+            .is_some_and(|age| age > self.params.pose_timeout_us);
 
         // Event side: at most CAPACITY clusters, the ones with the most events.
         let mut centroids: Vec<ImageCentroid> = window
@@ -486,10 +500,13 @@ impl<E: EventSource, C: Controller> FusionNode<E, C> {
 
         // Pairing, grouping into a person, track and reference: the core's one code path.
         let t_fuse = std::time::Instant::now();
-        let d = self
-            .tracker
-            .update(t_us, &pose, &centroids, &lidar)
-            .map_err(core("tracker"))?;
+        let d = if pose_stale {
+            // Where the robot is now is unknown: the track only predicts.
+            self.tracker.update(t_us, &pose, &[], &[])
+        } else {
+            self.tracker.update(t_us, &pose, &centroids, &lidar)
+        }
+        .map_err(core("tracker"))?;
         let target = d.chosen.as_ref().map(|c| Target {
             world: c.world,
             lidar: c.lidar,
@@ -501,13 +518,18 @@ impl<E: EventSource, C: Controller> FusionNode<E, C> {
         }
         let t1 = std::time::Instant::now();
         self.times.fuse += t1.saturating_duration_since(t_fuse);
-        let control = self.controller.control(t_us, &pose, &d.reference);
+        let control = if pose_stale {
+            Ok(ControlOutput::stop("pose_stale"))
+        } else {
+            self.controller.control(t_us, &pose, &d.reference)
+        };
         self.times.control += t1.elapsed();
         let control = control.map_err(core("controller"))?;
         out.push(CycleOutput {
             t_us,
             pose,
             have_pose,
+            pose_stale,
             window: window.map(|mut w| {
                 w.centroids = centroids;
                 w
