@@ -251,8 +251,10 @@ pub struct Fusion {
     pub camera_gate_deg: f32,
     /// Paired LiDAR clusters closer than this (horizontally) are one person, metres.
     pub person_radius: f32,
-    /// Distance kept from the person, metres.
+    /// Distance kept from the person, metres (the NMPC's hard constraint).
     pub standoff: f32,
+    /// Distance from the person at which the goal is placed, metres (≥ `standoff`).
+    pub follow_distance: f32,
     /// Step along the bearing of a camera-only reference when range is unknown, metres.
     pub camera_only_step: f32,
     /// Largest time between an event window and a LiDAR scan that are fused, ms.
@@ -268,6 +270,7 @@ impl Default for Fusion {
             camera_gate_deg: 10.0,
             person_radius: 0.4,
             standoff: 1.5,
+            follow_distance: 2.0,
             camera_only_step: 0.5,
             max_sync_ms: 100.0,
             pose_timeout_ms: 500.0,
@@ -629,6 +632,12 @@ impl RobotConfig {
         )?;
         non_negative("fusion.person_radius", f.person_radius)?;
         positive("fusion.standoff", f.standoff)?;
+        check(
+            f.follow_distance.is_finite() && f.follow_distance >= f.standoff,
+            "fusion.follow_distance",
+            f.follow_distance,
+            "must be >= fusion.standoff",
+        )?;
         non_negative("fusion.camera_only_step", f.camera_only_step)?;
         positive("fusion.max_sync_ms", f.max_sync_ms)?;
         positive("fusion.pose_timeout_ms", f.pose_timeout_ms)?;
@@ -796,6 +805,7 @@ impl RobotConfig {
     pub fn reference_params(&self) -> ReferenceParams {
         ReferenceParams {
             standoff: self.fusion.standoff,
+            follow_distance: self.fusion.follow_distance,
             camera_only_step: self.fusion.camera_only_step,
         }
     }
@@ -904,6 +914,10 @@ mod tests {
         for (text, key) in [
             ("[nmpc]\nv_max = -1.0\n", "nmpc.v_max"),
             ("[fusion]\nstandoff = 0.0\n", "fusion.standoff"),
+            (
+                "[fusion]\nfollow_distance = 1.0\n",
+                "fusion.follow_distance",
+            ),
             ("[lidar]\nscan_hz = 15.0\n", "lidar.scan_hz"),
             ("[lidar]\ncolumns = 2048\nscan_hz = 20.0\n", "lidar.columns"),
             ("[events]\nband_hz = [12.0, 8.0]\n", "events.band_hz"),

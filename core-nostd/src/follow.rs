@@ -632,7 +632,7 @@ mod tests {
     }
 
     #[test]
-    fn a_person_seen_by_both_sensors_is_followed_at_the_standoff() {
+    fn a_person_seen_by_both_sensors_is_followed_at_the_follow_distance() {
         let p = params();
         let mut f = Follower::<H>::new(p).unwrap();
         let pose = Pose2::new(0.0, 0.0, 0.0);
@@ -642,7 +642,9 @@ mod tests {
         assert_eq!(out.decision.reference.case, Case::Both);
         let w = out.decision.chosen.as_ref().unwrap().world;
         assert!(w.xy().distance(person.xy()) < 1e-4);
-        assert!((out.decision.reference.goal.position().distance(person.xy()) - 1.5).abs() < 1e-3);
+        let r = &out.decision.reference;
+        assert!((r.goal.position().distance(person.xy()) - 2.0).abs() < 1e-3);
+        assert_eq!(r.standoff, 1.5);
         assert!(
             out.solution.command.v > 0.0,
             "drives towards the person: {:?}",

@@ -1,11 +1,16 @@
 //! The four-case reference logic of the paper: what the robot should aim for, given
 //! which sensors see the person this cycle, always keeping the standoff distance.
 //!
+//! Two distances: the goal is placed `follow_distance` (2 m) from the person, and the
+//! controller's hard constraint keeps `standoff` (1.5 m). Aiming at the constraint
+//! itself puts every stop of the person inside it: the prediction keeps the goal
+//! moving for a few cycles, and braking and latency do the rest.
+//!
 //! | sensors this cycle | reference |
 //! |---|---|
-//! | camera and LiDAR (a fused pair) | position: a point on the robot–person line, `standoff` short of the person, facing them |
-//! | camera only | bearing: a point ahead along the camera's bearing, the standoff short of the track's range (a short step when no range is known) |
-//! | LiDAR only (the track's gated cluster) | turn towards it in place, backing off if closer than the standoff |
+//! | camera and LiDAR (a fused pair) | position: a point on the robot–person line, `follow_distance` short of the person, facing them |
+//! | camera only | bearing: a point ahead along the camera's bearing, `follow_distance` short of the track's range (a short step when no range is known) |
+//! | LiDAR only (the track's gated cluster) | turn towards it in place, backing off to `follow_distance` if closer than the standoff |
 //! | neither | follow the track's prediction while it coasts, then hold the pose where the person was lost |
 
 use crate::error::{CoreError, finite};
@@ -74,7 +79,8 @@ pub struct Reference {
     pub goal: Pose2,
     /// The person's predicted motion, for the standoff constraint; `None` when unknown.
     pub person: Option<PersonPrediction>,
-    /// The distance to keep from the person, metres.
+    /// The distance the controller must keep from the person, metres (the goal lies
+    /// farther, at the follow distance).
     pub standoff: f32,
 }
 
@@ -92,8 +98,11 @@ pub struct PersonEstimate {
 /// Parameters of the reference logic.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ReferenceParams {
-    /// Distance to keep from the person, metres (default 1.5).
+    /// Distance the controller must keep from the person, metres (default 1.5).
     pub standoff: f32,
+    /// Distance from the person at which the goal is placed, metres (default 2.0; at
+    /// least `standoff`).
+    pub follow_distance: f32,
     /// How far ahead along the bearing a camera-only reference is placed when no track
     /// gives the range, metres (default 0.5).
     pub camera_only_step: f32,
@@ -103,16 +112,21 @@ impl Default for ReferenceParams {
     fn default() -> Self {
         Self {
             standoff: 1.5,
+            follow_distance: 2.0,
             camera_only_step: 0.5,
         }
     }
 }
 
 impl ReferenceParams {
-    /// Checks that the distances are positive and finite.
+    /// Checks that the distances are positive and finite, the follow distance no
+    /// shorter than the standoff.
     pub fn validate(&self) -> Result<(), CoreError> {
         if finite(self.standoff, "standoff")? <= 0.0 {
             return Err(CoreError::InvalidParameter("standoff"));
+        }
+        if finite(self.follow_distance, "follow_distance")? < self.standoff {
+            return Err(CoreError::InvalidParameter("follow_distance"));
         }
         if finite(self.camera_only_step, "camera_only_step")? < 0.0 {
             return Err(CoreError::InvalidParameter("camera_only_step"));
@@ -167,6 +181,7 @@ impl ReferenceLogic {
     ) -> Result<Reference, CoreError> {
         robot.validate()?;
         let standoff = self.params.standoff;
+        let follow = self.params.follow_distance;
         let prediction = |p: Point2| {
             let velocity = track.map(|t| t.velocity).unwrap_or_default();
             PersonPrediction {
@@ -187,7 +202,7 @@ impl ReferenceLogic {
                 Reference {
                     case: Case::Both,
                     predicted: false,
-                    goal: standoff_goal(robot, p, standoff),
+                    goal: standoff_goal(robot, p, follow),
                     person: Some(prediction(p)),
                     standoff,
                 }
@@ -197,9 +212,9 @@ impl ReferenceLogic {
                 let heading = wrap_angle(robot.yaw + bearing);
                 let (s, c) = libm::sincosf(heading);
                 // With a track (kept on the camera's ray by bearing updates) the point goes
-                // to the standoff short of its range; with no range at all, a short step.
+                // to the follow distance short of its range; with no range, a short step.
                 let step = match track {
-                    Some(t) => (t.position.distance(robot.position()) - standoff).max(0.0),
+                    Some(t) => (t.position.distance(robot.position()) - follow).max(0.0),
                     None => self.params.camera_only_step,
                 };
                 Reference {
@@ -218,7 +233,7 @@ impl ReferenceLogic {
                 let p = person.xy();
                 let yaw = wrap_angle(robot.yaw + bearing_to(p, robot));
                 let goal = if p.distance(robot.position()) < standoff {
-                    standoff_goal(robot, p, standoff)
+                    standoff_goal(robot, p, follow)
                 } else {
                     Pose2::new(robot.x, robot.y, yaw)
                 };
@@ -234,7 +249,7 @@ impl ReferenceLogic {
                 Some(t) => Reference {
                     case: Case::Hold,
                     predicted: true,
-                    goal: standoff_goal(robot, t.position, standoff),
+                    goal: standoff_goal(robot, t.position, follow),
                     person: Some(PersonPrediction {
                         position: t.position,
                         velocity: t.velocity,
@@ -285,7 +300,7 @@ mod tests {
     }
 
     #[test]
-    fn both_sensors_give_a_position_reference_at_the_standoff() {
+    fn both_sensors_give_a_position_reference_at_the_follow_distance() {
         let robot = Pose2::new(0.0, 0.0, 0.0);
         let r = logic()
             .update(
@@ -297,10 +312,12 @@ mod tests {
             )
             .unwrap();
         assert_eq!(r.case, Case::Both);
-        assert!((r.goal.position().distance(Point2::new(4.0, 3.0)) - 1.5).abs() < 1e-5);
+        assert!((r.goal.position().distance(Point2::new(4.0, 3.0)) - 2.0).abs() < 1e-5);
+        // The controller's constraint stays at the standoff.
+        assert_eq!(r.standoff, 1.5);
         // On the robot–person line, facing the person.
         assert!(
-            (r.goal.x - 4.0 * 3.5 / 5.0).abs() < 1e-5 && (r.goal.y - 3.0 * 3.5 / 5.0).abs() < 1e-5
+            (r.goal.x - 4.0 * 3.0 / 5.0).abs() < 1e-5 && (r.goal.y - 3.0 * 3.0 / 5.0).abs() < 1e-5
         );
         assert!((r.goal.yaw - libm::atan2f(3.0, 4.0)).abs() < 1e-6);
         assert_eq!(r.person.unwrap().position, Point2::new(4.0, 3.0));
@@ -318,8 +335,8 @@ mod tests {
             },
         ] {
             let r = logic().update(&robot, &obs, None).unwrap();
-            assert!((r.goal.x + 1.0).abs() < 1e-5, "{r:?}");
-            assert!((r.goal.position().distance(Point2::new(0.5, 0.0)) - 1.5).abs() < 1e-5);
+            assert!((r.goal.x + 1.5).abs() < 1e-5, "{r:?}");
+            assert!((r.goal.position().distance(Point2::new(0.5, 0.0)) - 2.0).abs() < 1e-5);
         }
     }
 
@@ -332,16 +349,16 @@ mod tests {
         assert!((r.goal.yaw - (FRAC_PI_2 - 0.3)).abs() < 1e-6);
         assert!((r.goal.position().distance(robot.position()) - 0.5).abs() < 1e-5);
         assert!(r.person.is_none());
-        // The track says the person is 1.7 m away: step only 0.2 m.
-        let t = est(1.0, 2.7);
+        // The track says the person is 2.2 m away: step only 0.2 m.
+        let t = est(1.0, 3.2);
         let r = logic().update(&robot, &obs, Some(&t)).unwrap();
         assert!((r.goal.position().distance(robot.position()) - 0.2).abs() < 1e-5);
-        // Far: the point goes to the standoff short of the track's range.
+        // Far: the point goes to the follow distance short of the track's range.
         let t = est(1.0, 5.5);
         let r = logic().update(&robot, &obs, Some(&t)).unwrap();
-        assert!((r.goal.position().distance(robot.position()) - 3.0).abs() < 1e-5);
-        // Closer than the standoff: no step at all.
-        let t = est(1.0, 2.0);
+        assert!((r.goal.position().distance(robot.position()) - 2.5).abs() < 1e-5);
+        // Closer than the follow distance: no step at all.
+        let t = est(1.0, 2.8);
         let r = logic().update(&robot, &obs, Some(&t)).unwrap();
         assert!(r.goal.position().distance(robot.position()) < 1e-6);
     }
@@ -371,7 +388,7 @@ mod tests {
         t.coasting = true;
         let r = l.update(&robot, &Observation::None, Some(&t)).unwrap();
         assert_eq!((r.case, r.predicted), (Case::Hold, true));
-        assert!((r.goal.x - 3.5).abs() < 1e-5);
+        assert!((r.goal.x - 3.0).abs() < 1e-5);
         let r1 = l.update(&robot, &Observation::None, None).unwrap();
         assert_eq!((r1.case, r1.predicted, r1.goal), (Case::Hold, false, robot));
         // The robot drifts; the hold pose stays where the person was lost.
@@ -460,6 +477,14 @@ mod tests {
                 ..Default::default()
             })
             .is_err()
+        );
+        assert_eq!(
+            ReferenceLogic::new(ReferenceParams {
+                follow_distance: 1.2,
+                ..Default::default()
+            })
+            .err(),
+            Some(CoreError::InvalidParameter("follow_distance"))
         );
     }
 }

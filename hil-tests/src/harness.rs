@@ -41,8 +41,8 @@ use subtrack_core::Pose2;
 use subtrack_core::frames::SensorRig;
 use subtrack_core::nmpc::NmpcParams;
 use subtrack_perception::events::evt3::Encoder;
+use subtrack_perception::fusion::NmpcController;
 use subtrack_perception::fusion::events::{EventParams, PacketDetector};
-use subtrack_perception::fusion::{ControlOutput, Controller};
 use subtrack_perception::fusion::{CycleOutput, FusionNode, FusionParams, Input, default_rig};
 use subtrack_perception::lidar::cloud::{OUSTER_POINT_STEP, ouster_fields};
 use subtrack_perception::replay::{McapLogWriter, WriteError};
@@ -498,8 +498,8 @@ impl Stages {
 pub const EPOCH_US: u64 = 1_000_000;
 /// The safety distance the metrics check, metres (the paper's 1.5 m).
 pub const STANDOFF_M: f64 = 1.5;
-/// The distance the simulated robot is configured to follow at (the reference
-/// logic's `standoff`), metres: 1.5 m plus the braking-and-latency margin at walking
+/// The distance the simulated robot follows at (the reference logic's default
+/// `follow_distance`), metres: 1.5 m plus the braking-and-latency margin at walking
 /// speed.
 pub const FOLLOW_M: f64 = 2.0;
 /// The simulation step: vehicle, MAVLink exchange and one event packet, µs.
@@ -509,46 +509,6 @@ const OTHER_LAG_US: f64 = 2.5e6;
 
 fn active(faults: &[Fault], t: f64, pick: impl Fn(&Fault) -> Option<(f64, f64)>) -> bool {
     faults.iter().filter_map(pick).any(|(a, b)| t >= a && t < b)
-}
-
-/// The core's NMPC behind the fusion node's `Controller` trait, aiming at the
-/// reference's goal (the following distance behind the person) while keeping the
-/// standoff constraint at the safety distance, which is smaller: a plan may approach
-/// a person who stops without becoming infeasible (and triggering the NMPC's straight
-/// escape) until the safety distance itself is at stake.
-pub struct FollowController {
-    nmpc: subtrack_core::nmpc::Nmpc<f32>,
-    u_prev: subtrack_core::nmpc::Twist<f32>,
-    standoff: f32,
-}
-
-impl FollowController {
-    /// A controller keeping `standoff` metres from the person.
-    pub fn new(params: NmpcParams, standoff: f32) -> Result<Self, subtrack_core::CoreError> {
-        Ok(Self {
-            nmpc: subtrack_core::nmpc::Nmpc::new(params)?,
-            u_prev: subtrack_core::nmpc::Twist::default(),
-            standoff,
-        })
-    }
-}
-
-impl Controller for FollowController {
-    fn control(
-        &mut self,
-        _t_us: subtrack_core::TimeUs,
-        pose: &Pose2,
-        reference: &subtrack_core::reference::Reference,
-    ) -> Result<ControlOutput, subtrack_core::CoreError> {
-        use subtrack_core::nmpc::Target;
-        let target = Target {
-            standoff: self.standoff.min(reference.standoff),
-            ..Target::from(reference)
-        };
-        let sol = self.nmpc.solve(pose, self.u_prev, &target)?;
-        self.u_prev = sol.command;
-        Ok(ControlOutput::from_solution(&sol))
-    }
 }
 
 /// The pipeline's settings for the simulated robot; `subtrack replay` of a run's log
@@ -565,23 +525,18 @@ pub struct PipelineConfig {
 }
 
 /// The simulated robot's pipeline settings for a LiDAR mode: the library defaults
-/// with two adjustments, documented in the crate README.
-/// - The fusion node calls the controller once per LiDAR scan, so the NMPC's step is
-///   the scan period, with its per-step rate limits scaled to keep the default
-///   accelerations (2 m/s², 3 rad/s²).
-/// - The reference logic places its goal [`FOLLOW_M`] behind the person (its
-///   `standoff` parameter); the controller ([`FollowController`]) keeps the NMPC's
-///   standoff constraint at the 1.5 m [`STANDOFF_M`] the metrics check, so braking
-///   and latency when the person stops dead stay outside it.
+/// (goal [`FOLLOW_M`] behind the person, constraint at [`STANDOFF_M`]) with one
+/// adjustment, documented in the crate README: the fusion node calls the controller
+/// once per LiDAR scan, so the NMPC's step is the scan period, with its per-step rate
+/// limits scaled to keep the default accelerations (2 m/s², 3 rad/s²).
 pub fn pipeline_config(lidar: &crate::lidar::LidarConfig) -> PipelineConfig {
     let period_us = lidar.period_us();
-    let mut fusion = FusionParams {
+    let fusion = FusionParams {
         scan_period_us: period_us,
         align_tolerance_us: period_us,
         lidar_silence_us: 3 * period_us,
         ..FusionParams::default()
     };
-    fusion.reference.standoff = FOLLOW_M as f32;
     let d = NmpcParams::default();
     let dt = period_us as f32 * 1e-6;
     let nmpc = NmpcParams {
@@ -668,8 +623,8 @@ fn run_with(
     let standoff = STANDOFF_M;
     let reverse_speed = f64::from(-nmpc.v_min).max(0.0);
     let events = PacketDetector::new(event_params);
-    let controller = FollowController::new(nmpc, STANDOFF_M as f32)
-        .map_err(|e| SimError::Config(format!("NMPC: {e}")))?;
+    let controller =
+        NmpcController::new(nmpc).map_err(|e| SimError::Config(format!("NMPC: {e}")))?;
     let mut node = FusionNode::new(fusion.clone(), events, controller)
         .map_err(|e| SimError::Config(e.to_string()))?;
 
@@ -1365,4 +1320,17 @@ fn write_reports(scn: &Scenario, out: &RunOutcome, dir: &Path) -> Result<(), Sim
     std::fs::write(dir.join("metrics.json"), out.to_json())
         .map_err(io_err("write metrics.json"))?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_metrics_check_the_distances_the_pipeline_uses() {
+        let lidar = crate::lidar::LidarConfig::os0(32, 512, 10.0);
+        let r = pipeline_config(&lidar).fusion.reference;
+        assert_eq!(f64::from(r.standoff), STANDOFF_M);
+        assert_eq!(f64::from(r.follow_distance), FOLLOW_M);
+    }
 }
