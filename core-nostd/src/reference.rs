@@ -93,6 +93,8 @@ pub struct PersonEstimate {
     pub velocity: Point2,
     /// True while the track is predicting without a fresh measurement.
     pub coasting: bool,
+    /// Seconds since the track's last measurement (0 when fresh).
+    pub unseen_s: f32,
 }
 
 /// Parameters of the reference logic.
@@ -106,6 +108,10 @@ pub struct ReferenceParams {
     /// How far ahead along the bearing a camera-only reference is placed when no track
     /// gives the range, metres (default 0.5).
     pub camera_only_step: f32,
+    /// After this long without a measurement, seconds (default 0.3), the person may
+    /// have stopped where last seen: the standoff is kept from that point, at rest,
+    /// rather than from the constant-velocity prediction walking on.
+    pub assume_stopped_after_s: f32,
 }
 
 impl Default for ReferenceParams {
@@ -114,6 +120,7 @@ impl Default for ReferenceParams {
             standoff: 1.5,
             follow_distance: 2.0,
             camera_only_step: 0.5,
+            assume_stopped_after_s: 0.3,
         }
     }
 }
@@ -130,6 +137,9 @@ impl ReferenceParams {
         }
         if finite(self.camera_only_step, "camera_only_step")? < 0.0 {
             return Err(CoreError::InvalidParameter("camera_only_step"));
+        }
+        if finite(self.assume_stopped_after_s, "assume_stopped_after_s")? < 0.0 {
+            return Err(CoreError::InvalidParameter("assume_stopped_after_s"));
         }
         Ok(())
     }
@@ -246,16 +256,28 @@ impl ReferenceLogic {
                 }
             }
             Observation::None => match track {
-                Some(t) => Reference {
-                    case: Case::Hold,
-                    predicted: true,
-                    goal: standoff_goal(robot, t.position, follow),
-                    person: Some(PersonPrediction {
-                        position: t.position,
-                        velocity: t.velocity,
-                    }),
-                    standoff,
-                },
+                Some(t) => {
+                    // Unseen for long, the person may have stopped where last seen: keep
+                    // the standoff from there, at rest, while heading for the prediction.
+                    let person = if t.unseen_s > self.params.assume_stopped_after_s {
+                        PersonPrediction {
+                            position: t.position - t.velocity.scale(t.unseen_s),
+                            velocity: Point2::default(),
+                        }
+                    } else {
+                        PersonPrediction {
+                            position: t.position,
+                            velocity: t.velocity,
+                        }
+                    };
+                    Reference {
+                        case: Case::Hold,
+                        predicted: true,
+                        goal: standoff_goal(robot, t.position, follow),
+                        person: Some(person),
+                        standoff,
+                    }
+                }
                 None => {
                     let hold = *self.hold.get_or_insert(*robot);
                     return Ok(Reference {
@@ -296,6 +318,7 @@ mod tests {
             position: Point2::new(x, y),
             velocity: Point2::new(0.5, 0.0),
             coasting: false,
+            unseen_s: 0.0,
         }
     }
 
@@ -410,6 +433,27 @@ mod tests {
             l.update(&moved, &Observation::None, None).unwrap().goal,
             moved
         );
+    }
+
+    #[test]
+    fn a_person_unseen_for_long_is_kept_off_where_last_seen_at_rest() {
+        let mut l = logic();
+        let robot = Pose2::new(0.0, 0.0, 0.0);
+        // Predicted at x = 5 walking at 0.5 m/s; unseen 0.1 s: the prediction stands.
+        let mut t = est(5.0, 0.0);
+        t.coasting = true;
+        t.unseen_s = 0.1;
+        let r = l.update(&robot, &Observation::None, Some(&t)).unwrap();
+        let p = r.person.unwrap();
+        assert_eq!((p.position, p.velocity), (t.position, t.velocity));
+        // Unseen 1 s: kept off x = 4.5 (last seen), at rest; the goal still faces the
+        // prediction.
+        t.unseen_s = 1.0;
+        let r = l.update(&robot, &Observation::None, Some(&t)).unwrap();
+        let p = r.person.unwrap();
+        assert!((p.position.x - 4.5).abs() < 1e-6 && p.position.y.abs() < 1e-6);
+        assert_eq!(p.velocity, Point2::default());
+        assert!((r.goal.x - 3.0).abs() < 1e-5);
     }
 
     #[test]

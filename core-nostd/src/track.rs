@@ -342,6 +342,7 @@ impl Track {
                 position: Point2::new(self.x[0], self.x[1]),
                 velocity: Point2::new(self.x[2], self.x[3]),
                 coasting: self.t_us > self.last_hit_us,
+                unseen_s: self.t_us.saturating_sub(self.last_hit_us) as f32 * 1e-6,
             }),
             TrackStatus::Empty | TrackStatus::Tentative => None,
         }

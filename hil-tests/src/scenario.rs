@@ -390,8 +390,12 @@ fn thresholds_for(name: &str) -> Thresholds {
     }
 }
 
-/// A scenario by name.
+/// A scenario by name; `sweep-N` is the sweep's route for seed N (run it with seed N to
+/// reproduce that sweep run).
 pub fn by_name(name: &str) -> Option<Scenario> {
+    if let Some(seed) = name.strip_prefix("sweep-").and_then(|s| s.parse().ok()) {
+        return Some(sweep(seed));
+    }
     all().into_iter().find(|s| s.name == name)
 }
 

@@ -85,6 +85,8 @@ struct TrackJson {
     velocity: XyJson,
     #[serde(default)]
     coasting: bool,
+    #[serde(default)]
+    unseen_s: f32,
 }
 
 /// Every field of `NmpcParams`, optional; absent ones keep their defaults.
@@ -105,6 +107,7 @@ struct ParamsJson {
     domega_max: Option<f32>,
     standoff_margin: Option<f32>,
     standoff_penalty: Option<f32>,
+    brake_margin: Option<bool>,
     goal_follows_person: Option<bool>,
     max_sqp_iterations: Option<u32>,
     sqp_tolerance: Option<f32>,
@@ -216,6 +219,7 @@ fn params(p: &Problem) -> NmpcParams {
         domega_max,
         standoff_margin,
         standoff_penalty,
+        brake_margin,
         goal_follows_person,
         max_sqp_iterations,
         sqp_tolerance
@@ -341,6 +345,7 @@ fn target(p: &Problem, robot: &Pose2) -> anyhow::Result<(Target, Option<Referenc
                 position: Point2::new(t.position.x, t.position.y),
                 velocity: Point2::new(t.velocity.x, t.velocity.y),
                 coasting: t.coasting,
+                unseen_s: t.unseen_s,
             });
             let mut logic = ReferenceLogic::new(ReferenceParams {
                 standoff: p.standoff,

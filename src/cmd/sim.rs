@@ -7,7 +7,8 @@ use subtrack_hil::{harness, scenario};
 /// Arguments of `subtrack sim`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Scenario to run (see --list).
+    /// Scenario to run (see --list); `sweep-N` is the randomized sweep's route N
+    /// (with `--seed N` it reproduces that sweep run).
     #[arg(long, value_name = "NAME", required_unless_present = "list")]
     scenario: Option<String>,
     /// List the scenarios and exit.
