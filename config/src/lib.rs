@@ -257,8 +257,8 @@ pub struct Fusion {
     pub follow_distance: f32,
     /// Step along the bearing of a camera-only reference when range is unknown, metres.
     pub camera_only_step: f32,
-    /// Unseen this long, the person may have stopped where last seen, seconds.
-    pub assume_stopped_after_s: f32,
+    /// Without a LiDAR range this long, the person may have stopped where last ranged, seconds.
+    pub stop_assumed_after_s: f32,
     /// Largest time between an event window and a LiDAR scan that are fused, ms.
     pub max_sync_ms: f32,
     /// Odometry older than this makes a cycle's pose stale (no track update, stop), ms.
@@ -274,7 +274,7 @@ impl Default for Fusion {
             standoff: 1.5,
             follow_distance: 2.0,
             camera_only_step: 0.5,
-            assume_stopped_after_s: 0.3,
+            stop_assumed_after_s: 0.3,
             max_sync_ms: 100.0,
             pose_timeout_ms: 500.0,
         }
@@ -347,9 +347,6 @@ pub struct Nmpc {
     pub domega_max: f32,
     /// Extra distance added to the standoff inside the optimiser, metres.
     pub standoff_margin: f32,
-    /// Whether each step's standoff grows by the braking distance of the planned speed
-    /// towards the person.
-    pub brake_margin: bool,
     /// SQP iterations per solve (1 is the classic real-time iteration).
     pub max_sqp_iterations: u32,
     /// ADMM iterations per QP (the solver's time bound).
@@ -375,7 +372,6 @@ impl Default for Nmpc {
             dv_max: d.dv_max,
             domega_max: d.domega_max,
             standoff_margin: d.standoff_margin,
-            brake_margin: d.brake_margin,
             max_sqp_iterations: d.max_sqp_iterations,
             max_qp_iterations: d.qp.max_iterations,
         }
@@ -646,7 +642,7 @@ impl RobotConfig {
             "must be >= fusion.standoff",
         )?;
         non_negative("fusion.camera_only_step", f.camera_only_step)?;
-        non_negative("fusion.assume_stopped_after_s", f.assume_stopped_after_s)?;
+        non_negative("fusion.stop_assumed_after_s", f.stop_assumed_after_s)?;
         positive("fusion.max_sync_ms", f.max_sync_ms)?;
         positive("fusion.pose_timeout_ms", f.pose_timeout_ms)?;
         let t = &self.track;
@@ -815,7 +811,7 @@ impl RobotConfig {
             standoff: self.fusion.standoff,
             follow_distance: self.fusion.follow_distance,
             camera_only_step: self.fusion.camera_only_step,
-            assume_stopped_after_s: self.fusion.assume_stopped_after_s,
+            stop_assumed_after_s: self.fusion.stop_assumed_after_s,
         }
     }
 
@@ -855,7 +851,6 @@ impl RobotConfig {
             dv_max: n.dv_max,
             domega_max: n.domega_max,
             standoff_margin: n.standoff_margin,
-            brake_margin: n.brake_margin,
             max_sqp_iterations: n.max_sqp_iterations,
             qp: subtrack_core::nmpc::qp::QpSettings {
                 max_iterations: n.max_qp_iterations,

@@ -93,8 +93,31 @@ pub struct PersonEstimate {
     pub velocity: Point2,
     /// True while the track is predicting without a fresh measurement.
     pub coasting: bool,
-    /// Seconds since the track's last measurement (0 when fresh).
-    pub unseen_s: f32,
+    /// Seconds since the track's last position (ranged) measurement: the range is a
+    /// prediction for that long, even while camera bearings keep the track on its ray.
+    pub unranged_s: f32,
+    /// The track's position just after that measurement.
+    pub last_ranged: Point2,
+}
+
+impl PersonEstimate {
+    /// The person's motion for the standoff constraint: the track's prediction, or,
+    /// when the range has been a prediction for longer than `after_s`, the last ranged
+    /// position at rest (the person may have stopped there; a robot that assumes so
+    /// only lags if they walked on).
+    pub fn for_standoff(&self, after_s: f32) -> PersonPrediction {
+        if self.unranged_s > after_s {
+            PersonPrediction {
+                position: self.last_ranged,
+                velocity: Point2::default(),
+            }
+        } else {
+            PersonPrediction {
+                position: self.position,
+                velocity: self.velocity,
+            }
+        }
+    }
 }
 
 /// Parameters of the reference logic.
@@ -108,10 +131,12 @@ pub struct ReferenceParams {
     /// How far ahead along the bearing a camera-only reference is placed when no track
     /// gives the range, metres (default 0.5).
     pub camera_only_step: f32,
-    /// After this long without a measurement, seconds (default 0.3), the person may
-    /// have stopped where last seen: the standoff is kept from that point, at rest,
-    /// rather than from the constant-velocity prediction walking on.
-    pub assume_stopped_after_s: f32,
+    /// After this long without a LiDAR range, seconds (default 0.3), the person may
+    /// have stopped where last ranged: the standoff is kept from that point, at rest,
+    /// rather than from the constant-velocity prediction walking on. It applies while
+    /// they are unseen and while only camera bearings arrive (those keep the track on
+    /// its ray but do not observe the range).
+    pub stop_assumed_after_s: f32,
 }
 
 impl Default for ReferenceParams {
@@ -120,7 +145,7 @@ impl Default for ReferenceParams {
             standoff: 1.5,
             follow_distance: 2.0,
             camera_only_step: 0.5,
-            assume_stopped_after_s: 0.3,
+            stop_assumed_after_s: 0.3,
         }
     }
 }
@@ -138,8 +163,8 @@ impl ReferenceParams {
         if finite(self.camera_only_step, "camera_only_step")? < 0.0 {
             return Err(CoreError::InvalidParameter("camera_only_step"));
         }
-        if finite(self.assume_stopped_after_s, "assume_stopped_after_s")? < 0.0 {
-            return Err(CoreError::InvalidParameter("assume_stopped_after_s"));
+        if finite(self.stop_assumed_after_s, "stop_assumed_after_s")? < 0.0 {
+            return Err(CoreError::InvalidParameter("stop_assumed_after_s"));
         }
         Ok(())
     }
@@ -231,10 +256,7 @@ impl ReferenceLogic {
                     case: Case::CameraOnly,
                     predicted: false,
                     goal: Pose2::new(robot.x + c * step, robot.y + s * step, heading),
-                    person: track.map(|t| PersonPrediction {
-                        position: t.position,
-                        velocity: t.velocity,
-                    }),
+                    person: track.map(|t| t.for_standoff(self.params.stop_assumed_after_s)),
                     standoff,
                 }
             }
@@ -256,28 +278,15 @@ impl ReferenceLogic {
                 }
             }
             Observation::None => match track {
-                Some(t) => {
-                    // Unseen for long, the person may have stopped where last seen: keep
-                    // the standoff from there, at rest, while heading for the prediction.
-                    let person = if t.unseen_s > self.params.assume_stopped_after_s {
-                        PersonPrediction {
-                            position: t.position - t.velocity.scale(t.unseen_s),
-                            velocity: Point2::default(),
-                        }
-                    } else {
-                        PersonPrediction {
-                            position: t.position,
-                            velocity: t.velocity,
-                        }
-                    };
-                    Reference {
-                        case: Case::Hold,
-                        predicted: true,
-                        goal: standoff_goal(robot, t.position, follow),
-                        person: Some(person),
-                        standoff,
-                    }
-                }
+                // Unranged for long, the person may have stopped where last seen: the
+                // standoff is kept from there, at rest, while heading for the prediction.
+                Some(t) => Reference {
+                    case: Case::Hold,
+                    predicted: true,
+                    goal: standoff_goal(robot, t.position, follow),
+                    person: Some(t.for_standoff(self.params.stop_assumed_after_s)),
+                    standoff,
+                },
                 None => {
                     let hold = *self.hold.get_or_insert(*robot);
                     return Ok(Reference {
@@ -318,7 +327,8 @@ mod tests {
             position: Point2::new(x, y),
             velocity: Point2::new(0.5, 0.0),
             coasting: false,
-            unseen_s: 0.0,
+            unranged_s: 0.0,
+            last_ranged: Point2::new(x, y),
         }
     }
 
@@ -436,24 +446,29 @@ mod tests {
     }
 
     #[test]
-    fn a_person_unseen_for_long_is_kept_off_where_last_seen_at_rest() {
+    fn a_person_unranged_for_long_is_kept_off_where_last_ranged_at_rest() {
         let mut l = logic();
         let robot = Pose2::new(0.0, 0.0, 0.0);
-        // Predicted at x = 5 walking at 0.5 m/s; unseen 0.1 s: the prediction stands.
+        // Predicted at x = 5 walking at 0.5 m/s; ranged 0.1 s ago: the prediction stands.
         let mut t = est(5.0, 0.0);
         t.coasting = true;
-        t.unseen_s = 0.1;
+        t.unranged_s = 0.1;
+        t.last_ranged = Point2::new(4.95, 0.0);
         let r = l.update(&robot, &Observation::None, Some(&t)).unwrap();
         let p = r.person.unwrap();
         assert_eq!((p.position, p.velocity), (t.position, t.velocity));
-        // Unseen 1 s: kept off x = 4.5 (last seen), at rest; the goal still faces the
-        // prediction.
-        t.unseen_s = 1.0;
-        let r = l.update(&robot, &Observation::None, Some(&t)).unwrap();
-        let p = r.person.unwrap();
-        assert!((p.position.x - 4.5).abs() < 1e-6 && p.position.y.abs() < 1e-6);
-        assert_eq!(p.velocity, Point2::default());
-        assert!((r.goal.x - 3.0).abs() < 1e-5);
+        // Ranged 1 s ago at x = 4.5: kept off there, at rest, whether the person is
+        // unseen or seen by the camera alone; the goal still faces the prediction.
+        t.unranged_s = 1.0;
+        t.last_ranged = Point2::new(4.5, 0.0);
+        for obs in [Observation::None, Observation::CameraOnly { bearing: 0.0 }] {
+            let r = l.update(&robot, &obs, Some(&t)).unwrap();
+            let p = r.person.unwrap();
+            assert_eq!((p.position, p.velocity), (t.last_ranged, Point2::default()));
+            if obs == Observation::None {
+                assert!((r.goal.x - 3.0).abs() < 1e-5);
+            }
+        }
     }
 
     #[test]

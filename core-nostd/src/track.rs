@@ -113,6 +113,9 @@ pub struct Track {
     z: f32,
     t_us: TimeUs,
     last_hit_us: TimeUs,
+    /// Time and filtered position of the last position (ranged) update; bearing
+    /// updates do not observe the range.
+    last_ranged: (TimeUs, Point2),
     hits: u8,
     active: bool,
 }
@@ -130,6 +133,7 @@ impl Track {
             z: 0.0,
             t_us: 0,
             last_hit_us: 0,
+            last_ranged: (0, Point2::default()),
             hits: 0,
             active: false,
         })
@@ -261,6 +265,7 @@ impl Track {
             self.z = z.z;
             self.t_us = t_us;
             self.last_hit_us = t_us;
+            self.last_ranged = (t_us, z.xy());
             self.hits = 1;
             self.active = true;
             return Ok(UpdateOutcome::Started);
@@ -282,6 +287,7 @@ impl Track {
         self.clip_speed();
         self.z += 0.3 * (z.z - self.z);
         self.last_hit_us = t_us;
+        self.last_ranged = (t_us, Point2::new(self.x[0], self.x[1]));
         self.hits = self.hits.saturating_add(1);
         Ok(UpdateOutcome::Accepted { distance2 })
     }
@@ -342,7 +348,8 @@ impl Track {
                 position: Point2::new(self.x[0], self.x[1]),
                 velocity: Point2::new(self.x[2], self.x[3]),
                 coasting: self.t_us > self.last_hit_us,
-                unseen_s: self.t_us.saturating_sub(self.last_hit_us) as f32 * 1e-6,
+                unranged_s: self.t_us.saturating_sub(self.last_ranged.0) as f32 * 1e-6,
+                last_ranged: self.last_ranged.1,
             }),
             TrackStatus::Empty | TrackStatus::Tentative => None,
         }
@@ -451,6 +458,10 @@ mod tests {
         );
         let e = t.estimate().unwrap();
         assert!((e.position.y - 2.0).abs() < 0.05, "stays on the ray: {e:?}");
+        // Bearings do not observe the range: it has been a prediction for the 3 s since
+        // the LiDAR last saw the person, and the last ranged position is from then.
+        assert!((e.unranged_s - 3.0).abs() < 1e-3, "{e:?}");
+        assert!(e.last_ranged.x < e.position.x - 1.5, "{e:?}");
         // A bearing far off the track's is refused, and cannot start a track.
         assert!(matches!(
             t.update_bearing(60 * STEP, origin, 1.0).unwrap(),

@@ -86,7 +86,9 @@ struct TrackJson {
     #[serde(default)]
     coasting: bool,
     #[serde(default)]
-    unseen_s: f32,
+    unranged_s: f32,
+    #[serde(default)]
+    last_ranged: Option<XyJson>,
 }
 
 /// Every field of `NmpcParams`, optional; absent ones keep their defaults.
@@ -107,7 +109,6 @@ struct ParamsJson {
     domega_max: Option<f32>,
     standoff_margin: Option<f32>,
     standoff_penalty: Option<f32>,
-    brake_margin: Option<bool>,
     goal_follows_person: Option<bool>,
     max_sqp_iterations: Option<u32>,
     sqp_tolerance: Option<f32>,
@@ -219,7 +220,6 @@ fn params(p: &Problem) -> NmpcParams {
         domega_max,
         standoff_margin,
         standoff_penalty,
-        brake_margin,
         goal_follows_person,
         max_sqp_iterations,
         sqp_tolerance
@@ -345,7 +345,12 @@ fn target(p: &Problem, robot: &Pose2) -> anyhow::Result<(Target, Option<Referenc
                 position: Point2::new(t.position.x, t.position.y),
                 velocity: Point2::new(t.velocity.x, t.velocity.y),
                 coasting: t.coasting,
-                unseen_s: t.unseen_s,
+                unranged_s: t.unranged_s,
+                last_ranged: t
+                    .last_ranged
+                    .map_or(Point2::new(t.position.x, t.position.y), |q| {
+                        Point2::new(q.x, q.y)
+                    }),
             });
             let mut logic = ReferenceLogic::new(ReferenceParams {
                 standoff: p.standoff,

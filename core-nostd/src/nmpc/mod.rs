@@ -67,12 +67,6 @@ pub struct NmpcParams {
     pub standoff_margin: f32,
     /// Exact-penalty weight per metre of standoff intrusion per step (default 200).
     pub standoff_penalty: f32,
-    /// Whether each step's standoff grows by the distance needed to brake the robot's
-    /// planned speed towards the person at the rate limit, `c²/(2·dv_max/dt)` (default
-    /// true): a plan that closes in fast must still be able to stop outside the
-    /// standoff if the person stops or turns towards it, which the constant-velocity
-    /// prediction does not foresee.
-    pub brake_margin: bool,
     /// Whether the goal moves with the person's predicted velocity over the horizon
     /// (default true), so the robot follows without lag.
     pub goal_follows_person: bool,
@@ -103,7 +97,6 @@ impl Default for NmpcParams {
             domega_max: 0.15,
             standoff_margin: 0.05,
             standoff_penalty: 200.0,
-            brake_margin: true,
             goal_follows_person: true,
             max_sqp_iterations: 1,
             sqp_tolerance: 1e-3,
@@ -453,8 +446,6 @@ impl<T: RealField + Copy, const N: usize> Nmpc<T, N> {
         qp.u_max = hi;
         qp.penalty = cst(p.standoff_penalty);
         let keep = standoff + cst(p.standoff_margin);
-        let brake = p.brake_margin;
-        let two_decel: T = cst(2.0 * p.dv_max / p.dt);
         let tiny: T = cst(1e-6);
         let mut prev = *z0;
         for k in 0..N {
@@ -497,14 +488,7 @@ impl<T: RealField + Copy, const N: usize> Nmpc<T, N> {
                     n = qp.normal[k - 1];
                 }
                 qp.normal[k] = n;
-                // Closing speed of the plan towards the person (n points away from them).
-                let closing = if brake {
-                    let (s, c) = zb[2].sin_cos();
-                    (-zb[3] * (c * n[0] + s * n[1])).max(T::zero())
-                } else {
-                    T::zero()
-                };
-                qp.lower[k] = keep + closing * closing / two_decel + n.dot(&o);
+                qp.lower[k] = keep + n.dot(&o);
             }
             prev = next;
         }
