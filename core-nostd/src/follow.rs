@@ -12,7 +12,8 @@
 //!    point-weighted centroid: the candidates.
 //! 2. With a live track, the candidate closest to its prediction within the gate is the
 //!    person (`Both`); failing that, the unpaired LiDAR centroids, grouped the same way
-//!    (`LidarOnly`: the camera may have missed the person while a sign was paired);
+//!    (`LidarOnly`: the camera may have missed the person while a sign was paired;
+//!    only within [`LIDAR_ONLY_GATE`] of the prediction);
 //!    failing that, the unpaired event centroid
 //!    whose bearing is closest to the track's, within `camera_gate` (`CameraOnly`).
 //! 3. Without a track, the candidate nearest the robot's forward axis starts one (a
@@ -119,6 +120,33 @@ pub const DISTRACTOR_MEMORY_US: TimeUs = 120_000_000;
 /// remembered distractors are kept out of it, µs.
 const COASTING_US: TimeUs = 300_000;
 
+/// A LiDAR cluster the camera did not confirm (the `LidarOnly` case) is taken for the
+/// person only this close to the track's prediction, metres, however wide the track's
+/// gate has grown while coasting: a lone reflective cluster is weaker evidence than a
+/// fused pair, and a coasting gate otherwise reaches the signs on the walls.
+pub const LIDAR_ONLY_GATE: f32 = 1.0;
+
+/// While the track coasts, a candidate is taken only within `COAST_GATE_M +
+/// COAST_GATE_RATE · coast time` of its prediction, metres: the distance a walker's
+/// stop or turn can put between them and a constant-velocity prediction, plus an
+/// odometry jump's worth (the simulated 0.4 m and 4° needed 1 m; 0.5 m lost the person
+/// after the jump). The track's χ² gate grows faster (its acceleration noise covers a
+/// robot turning under it), and after a second or two it reaches the signs on the walls.
+pub const COAST_GATE_M: f32 = 1.0;
+/// See [`COAST_GATE_M`], m/s.
+pub const COAST_GATE_RATE: f32 = 1.0;
+
+/// After the track is lost, a new one starts only within this distance (plus
+/// [`REACQUIRE_RATE`] per second since the person was last ranged) of where they
+/// could have walked, metres; a sign across the gallery is not the person who
+/// vanished a second ago.
+pub const REACQUIRE_M: f32 = 1.0;
+/// See [`REACQUIRE_M`], m/s.
+pub const REACQUIRE_RATE: f32 = 1.0;
+/// How long after a loss [`REACQUIRE_M`] applies, µs; after it, anyone blinking and
+/// reflecting ahead may be taken (the operator can always reset).
+pub const REACQUIRE_WINDOW_US: TimeUs = 10_000_000;
+
 /// A fused candidate farther than this from the tracked person is remembered as a distractor, metres.
 const DISTRACTOR_MIN_SEPARATION: f32 = 1.0;
 
@@ -142,6 +170,9 @@ pub struct Tracker {
     track: Track,
     logic: ReferenceLogic,
     distractors: Vec<Distractor, DISTRACTORS>,
+    /// The person's last estimate while tracked, and its time: after the track is
+    /// lost, a new one starts only within a walker's reach of it.
+    lost: Option<(PersonEstimate, TimeUs)>,
     last_t: Option<TimeUs>,
 }
 
@@ -155,6 +186,7 @@ impl Tracker {
             track: Track::new(params.track)?,
             logic: ReferenceLogic::new(params.reference)?,
             distractors: Vec::new(),
+            lost: None,
             last_t: None,
         })
     }
@@ -209,6 +241,33 @@ impl Tracker {
     /// Forgets the person (e.g. after an odometry jump moved the world frame).
     pub fn reset(&mut self) {
         self.track.clear();
+        self.lost = None;
+    }
+
+    /// Whether `p` is where the lost person could be by `t_us`: within
+    /// [`REACQUIRE_M`] + [`REACQUIRE_RATE`] · (time since last ranged) of the segment
+    /// from where they were last ranged to where walking on would have taken them
+    /// (they stopped, or walked on, or anything near either). Always true once
+    /// [`REACQUIRE_WINDOW_US`] has passed, or with no person lost.
+    fn within_reach_of_lost(&self, p: Point2, t_us: TimeUs) -> bool {
+        let Some((e, at)) = self.lost else {
+            return true;
+        };
+        let unranged_us = t_us.saturating_sub(at) + (e.unranged_s * 1e6) as TimeUs;
+        if t_us.saturating_sub(at) > REACQUIRE_WINDOW_US {
+            return true;
+        }
+        let dt = unranged_us as f32 * 1e-6;
+        let a = e.last_ranged;
+        let b = a + e.velocity.scale(dt);
+        let ab = b - a;
+        let len2 = ab.x * ab.x + ab.y * ab.y;
+        let s = if len2 > 1e-9 {
+            (((p - a).x * ab.x + (p - a).y * ab.y) / len2).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        p.distance(a + ab.scale(s)) <= REACQUIRE_M + REACQUIRE_RATE * dt
     }
 
     /// One cycle at time `t_us`, with the robot's pose and this window's centroids (at
@@ -267,10 +326,10 @@ impl Tracker {
             None => {
                 // Re-acquiring: never a reflector remembered as a distractor.
                 let mut fresh: Vec<Chosen, CAPACITY> = Vec::new();
-                for c in candidates
-                    .iter()
-                    .filter(|c| !self.near_distractor(c.world.xy(), t_us))
-                {
+                for c in candidates.iter().filter(|c| {
+                    !self.near_distractor(c.world.xy(), t_us)
+                        && self.within_reach_of_lost(c.world.xy(), t_us)
+                }) {
                     let _ = fresh.push(c.clone());
                 }
                 nearest_forward_axis(&fresh, &rig)
@@ -291,10 +350,15 @@ impl Tracker {
             for j in (0..lidar.len()).filter(|&j| pairing.event_for(j).is_none()) {
                 let _ = lone.push(j);
             }
-            chosen = self.select(&groups(&lone, lidar, &lidar_world, radius, false), t_us);
+            chosen = self
+                .select(&groups(&lone, lidar, &lidar_world, radius, false), t_us)
+                .filter(|c| {
+                    tracking.is_some_and(|p| c.world.xy().distance(p.xy()) <= LIDAR_ONLY_GATE)
+                });
         }
         let mut observation = Observation::None;
         let mut camera_event = None;
+        let camera_origin = robot_to_world(rig.camera_origin_in_robot(), pose).xy();
         if let Some(c) = &chosen {
             match self.track.update(t_us, c.world)? {
                 UpdateOutcome::Rejected { .. } => chosen = None,
@@ -325,16 +389,18 @@ impl Tracker {
                 camera_event = Some(i);
                 if tracking.is_some() {
                     // The bearing keeps the track alive on its ray until the LiDAR is back.
-                    let origin = robot_to_world(rig.camera_origin_in_robot(), pose).xy();
                     self.track.update_bearing(
                         t_us,
-                        origin,
+                        camera_origin,
                         wrap_angle(pose.yaw + event_bearings[i]),
                     )?;
                 }
             }
         }
         let track = self.track.estimate();
+        if let Some(e) = track {
+            self.lost = Some((e, t_us));
+        }
         let reference = self.logic.update(pose, &observation, track.as_ref())?;
         Ok(Decision {
             event_bearings,
@@ -353,16 +419,18 @@ impl Tracker {
     ///
     /// While the track coasts (no detection for 0.3 s) its gate widens with the
     /// prediction's uncertainty; then a reflector remembered as a distractor is never
-    /// taken (the person is not a sign).
+    /// taken (the person is not a sign), nor one beyond a walker's reach of the
+    /// prediction ([`COAST_GATE_M`]).
     fn select(&self, candidates: &Vec<Chosen, CAPACITY>, t_us: TimeUs) -> Option<Chosen> {
-        let coasting = self
-            .track
-            .since_last_hit_us()
-            .is_some_and(|a| a > COASTING_US);
+        let coast_us = self.track.since_last_hit_us().unwrap_or(0);
+        let coasting = coast_us > COASTING_US;
+        let reach = COAST_GATE_M + COAST_GATE_RATE * coast_us as f32 * 1e-6;
+        let predicted = self.track.position().map(|p| p.xy());
         let mut kept: Vec<Chosen, CAPACITY> = Vec::new();
         let mut worlds: Vec<Point3, CAPACITY> = Vec::new();
         for c in candidates {
-            if coasting && self.near_distractor(c.world.xy(), t_us) {
+            let out_of_reach = predicted.is_some_and(|p| c.world.xy().distance(p) > reach);
+            if coasting && (out_of_reach || self.near_distractor(c.world.xy(), t_us)) {
                 continue;
             }
             let _ = worlds.push(c.world);
@@ -822,6 +890,91 @@ mod tests {
             );
             t += 100_000;
         }
+    }
+
+    /// Ten cycles of the person alone at (4, 0), walking nowhere; returns the next time.
+    fn track_person_at(f: &mut Follower<H>, p: &FollowParams, pose: &Pose2) -> TimeUs {
+        let mut t = 0;
+        for _ in 0..10 {
+            let (e, l) = see(p, pose, Point3::new(4.0, 0.0, 1.2));
+            f.step(t, pose, &[e], &[l]).unwrap();
+            t += 100_000;
+        }
+        t
+    }
+
+    #[test]
+    fn a_coasting_track_takes_nothing_beyond_a_walkers_reach() {
+        let p = params();
+        let mut f = Follower::<H>::new(p).unwrap();
+        let pose = Pose2::new(0.0, 0.0, 0.0);
+        let mut t = track_person_at(&mut f, &p, &pose);
+        // Unseen for 0.8 s, then a fresh (never seen) fused reflector 2.2 m from the
+        // prediction: beyond 1.0 + 1.0 m/s · 0.9 s, though inside the χ² gate.
+        for _ in 0..8 {
+            f.step(t, &pose, &[], &[]).unwrap();
+            t += 100_000;
+        }
+        let far = Point3::new(4.0, 2.2, 1.2);
+        let (e, l) = see(&p, &pose, far);
+        let out = f.step(t, &pose, &[e], &[l]).unwrap();
+        assert!(out.decision.chosen.is_none(), "{:?}", out.decision.chosen);
+        // The person themselves, 0.3 m on, is taken back.
+        t += 100_000;
+        let (e, l) = see(&p, &pose, Point3::new(4.3, 0.0, 1.2));
+        let out = f.step(t, &pose, &[e], &[l]).unwrap();
+        assert_eq!(out.decision.reference.case, Case::Both);
+    }
+
+    #[test]
+    fn a_lone_lidar_cluster_is_the_person_only_near_the_prediction() {
+        let p = params();
+        let mut f = Follower::<H>::new(p).unwrap();
+        let pose = Pose2::new(0.0, 0.0, 0.0);
+        let mut t = track_person_at(&mut f, &p, &pose);
+        // Unseen for 0.8 s (the track's gate and the coasting reach have grown past
+        // 1.2 m), then a lone reflective cluster 1.2 m off: not the person.
+        for _ in 0..8 {
+            f.step(t, &pose, &[], &[]).unwrap();
+            t += 100_000;
+        }
+        let (_, l) = see(&p, &pose, Point3::new(4.0, 1.2, 1.2));
+        let out = f.step(t, &pose, &[], &[l]).unwrap();
+        assert!(out.decision.chosen.is_none(), "{:?}", out.decision.chosen);
+        let (_, l) = see(&p, &pose, Point3::new(4.1, 0.2, 1.2));
+        let out = f.step(t + 100_000, &pose, &[], &[l]).unwrap();
+        assert_eq!(out.decision.reference.case, Case::LidarOnly);
+    }
+
+    #[test]
+    fn a_lost_person_is_reacquired_only_within_reach_for_a_while() {
+        let p = params();
+        let mut f = Follower::<H>::new(p).unwrap();
+        let pose = Pose2::new(0.0, 0.0, 0.0);
+        let mut t = track_person_at(&mut f, &p, &pose);
+        // Unseen past the coast timeout: the track is gone.
+        for _ in 0..20 {
+            f.step(t, &pose, &[], &[]).unwrap();
+            t += 100_000;
+        }
+        assert!(f.tracker().track().estimate().is_none());
+        // A reflector 4 m across from where the person vanished is not them (2 s after
+        // the last range: reach 1 + 1.0 m/s · 2 s = 3 m) ...
+        let sign = Point3::new(4.5, -4.0, 1.2);
+        let (e, l) = see(&p, &pose, sign);
+        let out = f.step(t, &pose, &[e], &[l]).unwrap();
+        assert!(out.decision.chosen.is_none(), "{:?}", out.decision.chosen);
+        // ... the person reappearing near there is,
+        let (e, l) = see(&p, &pose, Point3::new(4.6, 0.3, 1.2));
+        let out = f.step(t + 100_000, &pose, &[e], &[l]).unwrap();
+        assert!(out.decision.chosen.is_some());
+        // and after the window anyone blinking and reflecting ahead may be taken.
+        let mut g = Follower::<H>::new(p).unwrap();
+        let mut t = track_person_at(&mut g, &p, &pose);
+        t += REACQUIRE_WINDOW_US + 2_000_000;
+        let (e, l) = see(&p, &pose, sign);
+        let out = g.step(t, &pose, &[e], &[l]).unwrap();
+        assert!(out.decision.chosen.is_some());
     }
 
     #[test]
