@@ -73,16 +73,12 @@ macro_rules! scenario_test {
 }
 
 scenario_test!(demo, "demo");
-scenario_test!(
-    route_b_a,
-    "route-b-a",
-    known_failure = "pipeline: 1.35 m for 0.8 s once on the 286 m (the person stops; NMPC)"
-);
+scenario_test!(route_b_a, "route-b-a");
 scenario_test!(route_a_c, "route-a-c");
 scenario_test!(
     route_c_a_b,
     "route-c-a-b",
-    known_failure = "pipeline: 0.25 m when the person turns round at A in the dead-end and walks back past the robot"
+    known_failure = "pipeline: 0.52 m (2.3 s under 1.5 m) when the person turns round at A in the dead-end and walks back past the robot"
 );
 scenario_test!(camera_dropout, "camera-dropout");
 scenario_test!(lidar_dropout, "lidar-dropout");

@@ -2,20 +2,19 @@
 //! the standoff while the person is slower than the robot can back away, and no
 //! command may be NaN.
 //!
-//! 50 seeds by default (`cargo test -p subtrack-hil --release --test sweep --
-//! --include-ignored`); the longer sweep is `SUBTRACK_SWEEP_SEEDS=1000 cargo test -p
-//! subtrack-hil --release --test sweep -- --include-ignored --nocapture`.
+//! 50 seeds by default (`cargo test -p subtrack-hil --release --test sweep`, about
+//! 1.5 min; minutes of simulation, so ignored in debug builds); the longer sweep is
+//! `SUBTRACK_SWEEP_SEEDS=1000 cargo test -p subtrack-hil --release --test sweep --
+//! --nocapture` (`SUBTRACK_SWEEP_FIRST` picks the first seed).
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use subtrack_hil::harness::{LogTarget, SimOptions, run};
 use subtrack_hil::scenario;
 
-/// Fails today because of the pipeline (see the crate README, "Known failures"): with
-/// the full-circle LiDAR 4 of the 50 seeds (9, 15, 23, 43) come under 1.5 m while the
-/// person is slower than the robot can back away, closest 0.56 m. Run with
-/// `--include-ignored` to check a fix.
+/// Every seed's route with its fault; `subtrack sim --scenario sweep-N --seed N`
+/// reproduces one run, with its log and report.
 #[test]
-#[ignore = "pipeline: 4 of 50 seeds violate the standoff (closest 0.63 m); see README"]
+#[cfg_attr(debug_assertions, ignore = "minutes of simulation: run with --release")]
 fn random_routes_keep_the_standoff_and_never_command_nan() {
     let n: u64 = std::env::var("SUBTRACK_SWEEP_SEEDS")
         .ok()
