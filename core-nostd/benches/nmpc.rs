@@ -368,6 +368,7 @@ fn target(robot: &[f64; 3], person: &[f64; 4]) -> Target {
             (person[1] - dy / r * STANDOFF as f64) as f32,
             dy.atan2(dx) as f32,
         ),
+        goal_fixed: false,
         person: Some(PersonPrediction {
             position: Point2::new(person[0] as f32, person[1] as f32),
             velocity: Point2::new(

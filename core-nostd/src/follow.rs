@@ -32,7 +32,9 @@ use crate::error::{CoreError, finite};
 use crate::frames::{SensorRig, bearing_to, robot_to_world};
 use crate::nmpc::{Nmpc, NmpcParams, Solution, Target, Twist};
 use crate::pairing::{CAPACITY, Pairer, Pairing};
-use crate::reference::{Observation, PersonEstimate, Reference, ReferenceLogic, ReferenceParams};
+use crate::reference::{
+    Case, Observation, PersonEstimate, Reference, ReferenceLogic, ReferenceParams,
+};
 use crate::track::{Track, TrackParams, UpdateOutcome};
 use crate::types::{ImageCentroid, LidarCentroid, Point2, Point3, Pose2, TimeUs, wrap_angle};
 use heapless::Vec;
@@ -135,6 +137,10 @@ pub const LIDAR_ONLY_GATE: f32 = 1.0;
 pub const COAST_GATE_M: f32 = 1.0;
 /// See [`COAST_GATE_M`], m/s.
 pub const COAST_GATE_RATE: f32 = 1.0;
+
+/// While holding after a loss the robot faces the lost person's last ranged position
+/// walked on at their velocity for at most this long, seconds.
+pub const SEARCH_LOOKAHEAD_S: f32 = 2.0;
 
 /// After the track is lost, a new one starts only within this distance (plus
 /// [`REACQUIRE_RATE`] per second since the person was last ranged) of where they
@@ -242,6 +248,21 @@ impl Tracker {
     pub fn reset(&mut self) {
         self.track.clear();
         self.lost = None;
+    }
+
+    /// The heading from `from` towards where the lost person was heading (their last
+    /// ranged position walked on for at most [`SEARCH_LOOKAHEAD_S`]), within
+    /// [`REACQUIRE_WINDOW_US`] of the loss.
+    fn facing_lost(&self, from: &Pose2, t_us: TimeUs) -> Option<f32> {
+        let (e, at) = self.lost?;
+        let since = t_us.saturating_sub(at);
+        if since > REACQUIRE_WINDOW_US {
+            return None;
+        }
+        let walked = (since as f32 * 1e-6 + e.unranged_s).min(SEARCH_LOOKAHEAD_S);
+        let p = e.last_ranged + e.velocity.scale(walked);
+        let d = p - from.position();
+        (d.norm() > 0.3).then(|| libm::atan2f(d.y, d.x))
     }
 
     /// Whether `p` is where the lost person could be by `t_us`: within
@@ -401,7 +422,15 @@ impl Tracker {
         if let Some(e) = track {
             self.lost = Some((e, t_us));
         }
-        let reference = self.logic.update(pose, &observation, track.as_ref())?;
+        let mut reference = self.logic.update(pose, &observation, track.as_ref())?;
+        if reference.case == Case::Hold
+            && reference.person.is_none()
+            && let Some(facing) = self.facing_lost(&reference.goal, t_us)
+        {
+            // Holding where the person was lost, face where they were going: the
+            // camera's field of view covers them again sooner than the old heading.
+            reference.goal.yaw = facing;
+        }
         Ok(Decision {
             event_bearings,
             lidar_bearings,
@@ -975,6 +1004,28 @@ mod tests {
         let (e, l) = see(&p, &pose, sign);
         let out = g.step(t, &pose, &[e], &[l]).unwrap();
         assert!(out.decision.chosen.is_some());
+    }
+
+    #[test]
+    fn holding_after_a_loss_faces_where_the_person_was_going() {
+        let p = params();
+        let mut f = Follower::<H>::new(p).unwrap();
+        let pose = Pose2::new(0.0, 0.0, 0.0);
+        let mut t = track_person_at(&mut f, &p, &pose);
+        // The robot has turned away (1.2 rad) and sees nothing until the track is gone.
+        let turned = Pose2::new(0.0, 0.0, 1.2);
+        let mut last = None;
+        for _ in 0..25 {
+            last = Some(f.step(t, &turned, &[], &[]).unwrap());
+            t += 100_000;
+        }
+        let r = last.unwrap().decision.reference;
+        assert_eq!((r.case, r.predicted), (Case::Hold, false));
+        assert_eq!(r.goal.position(), turned.position(), "holds its position");
+        assert!(
+            r.goal.yaw.abs() < 0.1,
+            "faces the person's last place: {r:?}"
+        );
     }
 
     #[test]

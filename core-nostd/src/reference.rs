@@ -39,6 +39,10 @@ pub enum Observation {
     None,
 }
 
+/// A LiDAR-only person moving away from the robot at least this fast (m/s) drags the
+/// turn-in-place goal along with them; slower, crossing or approaching, it stays put.
+pub const WALKING_AWAY_MPS: f32 = 0.3;
+
 /// Which of the four cases produced a reference.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Case {
@@ -77,6 +81,9 @@ pub struct Reference {
     pub predicted: bool,
     /// The pose the robot should reach (world frame).
     pub goal: Pose2,
+    /// The goal stays put over the horizon (turning in place towards a person seen by
+    /// the LiDAR alone); otherwise the controller may move it with the person.
+    pub goal_fixed: bool,
     /// The person's predicted motion, for the standoff constraint; `None` when unknown.
     pub person: Option<PersonPrediction>,
     /// The distance the controller must keep from the person, metres (the goal lies
@@ -238,6 +245,7 @@ impl ReferenceLogic {
                     case: Case::Both,
                     predicted: false,
                     goal: standoff_goal(robot, p, follow),
+                    goal_fixed: false,
                     person: Some(prediction(p)),
                     standoff,
                 }
@@ -256,6 +264,7 @@ impl ReferenceLogic {
                     case: Case::CameraOnly,
                     predicted: false,
                     goal: Pose2::new(robot.x + c * step, robot.y + s * step, heading),
+                    goal_fixed: false,
                     person: track.map(|t| t.for_standoff(self.params.stop_assumed_after_s)),
                     standoff,
                 }
@@ -264,7 +273,18 @@ impl ReferenceLogic {
                 check_point(person, "person position")?;
                 let p = person.xy();
                 let yaw = wrap_angle(robot.yaw + bearing_to(p, robot));
-                let goal = if p.distance(robot.position()) < standoff {
+                let backing_off = p.distance(robot.position()) < standoff;
+                // Walking away, the goal may move with them (the robot follows while it
+                // turns); crossing or coming back, it stays put: a goal dragged sideways
+                // reverses the robot into the person's path.
+                let towards = p - robot.position();
+                let walking_away = track.is_some_and(|t| {
+                    let r = towards.norm();
+                    r > 1e-3
+                        && (t.velocity.x * towards.x + t.velocity.y * towards.y) / r
+                            >= WALKING_AWAY_MPS
+                });
+                let goal = if backing_off {
                     standoff_goal(robot, p, follow)
                 } else {
                     Pose2::new(robot.x, robot.y, yaw)
@@ -273,6 +293,7 @@ impl ReferenceLogic {
                     case: Case::LidarOnly,
                     predicted: false,
                     goal,
+                    goal_fixed: !backing_off && !walking_away,
                     person: Some(prediction(p)),
                     standoff,
                 }
@@ -284,6 +305,7 @@ impl ReferenceLogic {
                     case: Case::Hold,
                     predicted: true,
                     goal: standoff_goal(robot, t.position, follow),
+                    goal_fixed: false,
                     person: Some(t.for_standoff(self.params.stop_assumed_after_s)),
                     standoff,
                 },
@@ -293,6 +315,7 @@ impl ReferenceLogic {
                         case: Case::Hold,
                         predicted: false,
                         goal: hold,
+                        goal_fixed: true,
                         person: None,
                         standoff,
                     });
@@ -411,6 +434,30 @@ mod tests {
         assert_eq!(r.case, Case::LidarOnly);
         assert_eq!(r.goal.position(), robot.position());
         assert!((r.goal.yaw.abs() - PI).abs() < 1e-5);
+        assert!(
+            r.goal_fixed,
+            "turning in place: the goal does not move with the person"
+        );
+        // A person walking away drags the goal along (the robot follows while turning);
+        // one walking across does not.
+        let ahead = Observation::LidarOnly {
+            person: Point3::new(5.0, 0.0, 1.0),
+        };
+        let away = est(5.0, 0.0);
+        assert!(
+            !logic()
+                .update(&robot, &ahead, Some(&away))
+                .unwrap()
+                .goal_fixed
+        );
+        let mut across = away;
+        across.velocity = Point2::new(0.0, 0.75);
+        assert!(
+            logic()
+                .update(&robot, &ahead, Some(&across))
+                .unwrap()
+                .goal_fixed
+        );
     }
 
     #[test]

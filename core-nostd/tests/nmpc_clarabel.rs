@@ -357,6 +357,7 @@ fn nmpc_linearisations_agree_with_clarabel() {
                 rng.range(-3.1, 3.1) as f32,
             ),
             goal_velocity: Point2::default(),
+            goal_fixed: false,
             person: if case % 5 == 4 {
                 None
             } else {

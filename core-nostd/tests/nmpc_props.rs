@@ -24,6 +24,7 @@ fn target() -> impl Strategy<Value = Target> {
         .prop_map(|((gx, gy, gyaw), (vx, vy), person, standoff)| Target {
             goal: Pose2::new(gx, gy, gyaw),
             goal_velocity: Point2::new(vx, vy),
+            goal_fixed: false,
             person: person.map(|((px, py), (qx, qy))| PersonPrediction {
                 position: Point2::new(px, py),
                 velocity: Point2::new(qx, qy),
@@ -110,7 +111,7 @@ proptest! {
         let mut n = Nmpc::<f32, 20>::new(NmpcParams::default()).unwrap();
         let mut pose = Pose2::new(0.0, 0.0, 0.0);
         let mut u = Twist { v: 0.0, omega: 0.0 };
-        let mut t = Target { goal: Pose2::new(1.0, 0.0, 0.0), goal_velocity: Point2::default(), person: None, standoff: 1.5 };
+        let mut t = Target { goal: Pose2::new(1.0, 0.0, 0.0), goal_velocity: Point2::default(), goal_fixed: false, person: None, standoff: 1.5 };
         match which {
             0 => pose.x = bad,
             1 => pose.yaw = bad,
@@ -196,6 +197,7 @@ fn invalid_parameters_are_named() {
     let t = Target {
         goal: Pose2::default(),
         goal_velocity: Point2::default(),
+        goal_fixed: false,
         person: None,
         standoff: -1.0,
     };
@@ -216,6 +218,7 @@ fn a_robot_inside_the_standoff_backs_away_and_says_infeasible() {
     let t = Target {
         goal: Pose2::new(-0.7, 0.0, 0.0),
         goal_velocity: Point2::default(),
+        goal_fixed: false,
         person: Some(person),
         standoff: 1.5,
     };
@@ -226,6 +229,51 @@ fn a_robot_inside_the_standoff_backs_away_and_says_infeasible() {
     // Brakes at the full rate limit: from 0.3 m/s to 0.2 m/s.
     assert!((s.command.v - 0.2).abs() < 1e-4, "{:?}", s.command);
     assert!(s.inputs[10].v < -0.4, "backs away: {:?}", s.inputs[10]);
+}
+
+#[test]
+fn a_fixed_goal_turns_in_place_while_a_moving_one_drives() {
+    // The LiDAR-only case: face a person 3 m ahead who walks across at 0.75 m/s.
+    let person = PersonPrediction {
+        position: Point2::new(3.0, 0.0),
+        velocity: Point2::new(0.0, 0.75),
+    };
+    // Two seconds of closed loop (the real-time iteration converges across cycles).
+    let first_seconds = |goal_fixed: bool| {
+        let p = NmpcParams::default();
+        let mut n = Nmpc::<f32, 40>::new(p).unwrap();
+        let (mut pose, mut u, mut fastest) = (Pose2::default(), Twist::default(), 0.0f32);
+        for k in 0..40 {
+            let at = person.at(k as f32 * p.dt);
+            let facing = (at.y - pose.y).atan2(at.x - pose.x);
+            let t = Target {
+                goal: Pose2::new(0.0, 0.0, facing),
+                goal_velocity: Point2::default(),
+                goal_fixed,
+                person: Some(PersonPrediction {
+                    position: at,
+                    velocity: person.velocity,
+                }),
+                standoff: 1.5,
+            };
+            u = n.solve(&pose, u, &t).unwrap().command;
+            fastest = fastest.max(u.v.abs());
+            let (s, c) = (pose.yaw.sin(), pose.yaw.cos());
+            pose = Pose2::new(
+                pose.x + c * u.v * p.dt,
+                pose.y + s * u.v * p.dt,
+                pose.yaw + u.omega * p.dt,
+            );
+        }
+        fastest
+    };
+    let fixed = first_seconds(true);
+    let moving = first_seconds(false);
+    assert!(fixed < 0.05, "turning in place drives at {fixed} m/s");
+    assert!(
+        moving > 0.2,
+        "a goal moving with the person drives: {moving} m/s"
+    );
 }
 
 #[test]

@@ -61,25 +61,12 @@ macro_rules! scenario_test {
             passes($name);
         }
     };
-    ($fn:ident, $name:literal, known_failure = $why:literal) => {
-        /// Fails today because of the pipeline, not the simulator (see the crate
-        /// README, "Known failures"); run with `--include-ignored` to check a fix.
-        #[test]
-        #[ignore = $why]
-        fn $fn() {
-            passes($name);
-        }
-    };
 }
 
 scenario_test!(demo, "demo");
 scenario_test!(route_b_a, "route-b-a");
 scenario_test!(route_a_c, "route-a-c");
-scenario_test!(
-    route_c_a_b,
-    "route-c-a-b",
-    known_failure = "pipeline: 0.52 m (2.3 s under 1.5 m) when the person turns round at A in the dead-end and walks back past the robot"
-);
+scenario_test!(route_c_a_b, "route-c-a-b");
 scenario_test!(camera_dropout, "camera-dropout");
 scenario_test!(lidar_dropout, "lidar-dropout");
 scenario_test!(glare, "glare");

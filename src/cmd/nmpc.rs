@@ -320,6 +320,7 @@ fn target(p: &Problem, robot: &Pose2) -> anyhow::Result<(Target, Option<Referenc
             Target {
                 goal: Pose2::new(g.x, g.y, g.yaw),
                 goal_velocity: Point2::new(p.goal_velocity.x, p.goal_velocity.y),
+                goal_fixed: false,
                 person,
                 standoff: p.standoff,
             },

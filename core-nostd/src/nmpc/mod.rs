@@ -206,6 +206,9 @@ pub struct Target {
     /// Velocity at which the goal moves over the horizon (world frame, m/s); used
     /// when [`NmpcParams::goal_follows_person`] is false or there is no person.
     pub goal_velocity: Point2,
+    /// The goal stays where it is over the horizon, whatever the person does (the
+    /// LiDAR-only "turn towards them in place" reference).
+    pub goal_fixed: bool,
     /// The person's constant-velocity prediction; `None` removes the standoff.
     pub person: Option<PersonPrediction>,
     /// The distance to keep from the person's predicted positions, metres.
@@ -217,6 +220,7 @@ impl From<&Reference> for Target {
         Self {
             goal: r.goal,
             goal_velocity: Point2::default(),
+            goal_fixed: r.goal_fixed,
             person: r.person,
             standoff: r.standoff,
         }
@@ -558,6 +562,7 @@ impl<T: RealField + Copy, const N: usize> Nmpc<T, N> {
         let has_person = target.person.is_some();
         let goal_yaw = pose.yaw + wrap_angle(target.goal.yaw - pose.yaw);
         let gv = match (&target.person, p.goal_follows_person) {
+            _ if target.goal_fixed => Point2::default(),
             (Some(person), true) => person.velocity,
             _ => target.goal_velocity,
         };

@@ -89,6 +89,7 @@ pub fn reference(robot: &Robot, person: &Person, standoff: f32) -> Reference {
         case: Case::Both,
         predicted: false,
         goal: Pose2::new(gx as f32, gy as f32, yaw as f32),
+        goal_fixed: false,
         person: Some(PersonPrediction {
             position: person.position(),
             velocity: person.velocity(),
