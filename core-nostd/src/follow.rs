@@ -932,6 +932,15 @@ mod tests {
         t
     }
 
+    /// `cycles` cycles of 0.1 s seeing nothing from `pose`, from `t`; returns the next time.
+    fn unseen(f: &mut Follower<H>, pose: &Pose2, mut t: TimeUs, cycles: usize) -> TimeUs {
+        for _ in 0..cycles {
+            f.step(t, pose, &[], &[]).unwrap();
+            t += 100_000;
+        }
+        t
+    }
+
     #[test]
     fn a_coasting_track_takes_nothing_beyond_a_walkers_reach() {
         let p = params();
@@ -940,10 +949,7 @@ mod tests {
         let mut t = track_person_at(&mut f, &p, &pose);
         // Unseen for 0.8 s, then a fresh (never seen) fused reflector 2.2 m from the
         // prediction: beyond 1.0 + 1.0 m/s · 0.9 s, though inside the χ² gate.
-        for _ in 0..8 {
-            f.step(t, &pose, &[], &[]).unwrap();
-            t += 100_000;
-        }
+        t = unseen(&mut f, &pose, t, 8);
         let far = Point3::new(4.0, 2.2, 1.2);
         let (e, l) = see(&p, &pose, far);
         let out = f.step(t, &pose, &[e], &[l]).unwrap();
@@ -963,10 +969,7 @@ mod tests {
         let mut t = track_person_at(&mut f, &p, &pose);
         // Unseen for 0.8 s (the track's gate and the coasting reach have grown past
         // 1.2 m), then a lone reflective cluster 1.2 m off: not the person.
-        for _ in 0..8 {
-            f.step(t, &pose, &[], &[]).unwrap();
-            t += 100_000;
-        }
+        t = unseen(&mut f, &pose, t, 8);
         let (_, l) = see(&p, &pose, Point3::new(4.0, 1.2, 1.2));
         let out = f.step(t, &pose, &[], &[l]).unwrap();
         assert!(out.decision.chosen.is_none(), "{:?}", out.decision.chosen);
@@ -982,10 +985,7 @@ mod tests {
         let pose = Pose2::new(0.0, 0.0, 0.0);
         let mut t = track_person_at(&mut f, &p, &pose);
         // Unseen past the coast timeout: the track is gone.
-        for _ in 0..20 {
-            f.step(t, &pose, &[], &[]).unwrap();
-            t += 100_000;
-        }
+        t = unseen(&mut f, &pose, t, 20);
         assert!(f.tracker().track().estimate().is_none());
         // A reflector 4 m across from where the person vanished is not them (2 s after
         // the last range: reach 1 + 1.0 m/s · 2 s = 3 m) ...
