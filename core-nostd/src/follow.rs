@@ -250,17 +250,19 @@ impl Tracker {
         self.lost = None;
     }
 
-    /// The heading from `from` towards where the lost person was heading (their last
-    /// ranged position walked on for at most [`SEARCH_LOOKAHEAD_S`]), within
-    /// [`REACQUIRE_WINDOW_US`] of the loss.
-    fn facing_lost(&self, from: &Pose2, t_us: TimeUs) -> Option<f32> {
+    /// The person lost last, and how long their range has been unknown by `t_us`
+    /// (seconds), within [`REACQUIRE_WINDOW_US`] of the loss.
+    fn lost_unranged(&self, t_us: TimeUs) -> Option<(PersonEstimate, f32)> {
         let (e, at) = self.lost?;
         let since = t_us.saturating_sub(at);
-        if since > REACQUIRE_WINDOW_US {
-            return None;
-        }
-        let walked = (since as f32 * 1e-6 + e.unranged_s).min(SEARCH_LOOKAHEAD_S);
-        let p = e.last_ranged + e.velocity.scale(walked);
+        (since <= REACQUIRE_WINDOW_US).then_some((e, since as f32 * 1e-6 + e.unranged_s))
+    }
+
+    /// The heading from `from` towards where the lost person was heading (their last
+    /// ranged position walked on for at most [`SEARCH_LOOKAHEAD_S`]).
+    fn facing_lost(&self, from: &Pose2, t_us: TimeUs) -> Option<f32> {
+        let (e, unranged_s) = self.lost_unranged(t_us)?;
+        let p = e.last_ranged + e.velocity.scale(unranged_s.min(SEARCH_LOOKAHEAD_S));
         let d = p - from.position();
         (d.norm() > 0.3).then(|| libm::atan2f(d.y, d.x))
     }
@@ -271,20 +273,14 @@ impl Tracker {
     /// (they stopped, or walked on, or anything near either). Always true once
     /// [`REACQUIRE_WINDOW_US`] has passed, or with no person lost.
     fn within_reach_of_lost(&self, p: Point2, t_us: TimeUs) -> bool {
-        let Some((e, at)) = self.lost else {
+        let Some((e, dt)) = self.lost_unranged(t_us) else {
             return true;
         };
-        let unranged_us = t_us.saturating_sub(at) + (e.unranged_s * 1e6) as TimeUs;
-        if t_us.saturating_sub(at) > REACQUIRE_WINDOW_US {
-            return true;
-        }
-        let dt = unranged_us as f32 * 1e-6;
         let a = e.last_ranged;
-        let b = a + e.velocity.scale(dt);
-        let ab = b - a;
-        let len2 = ab.x * ab.x + ab.y * ab.y;
+        let ab = e.velocity.scale(dt);
+        let len2 = ab.dot(ab);
         let s = if len2 > 1e-9 {
-            (((p - a).x * ab.x + (p - a).y * ab.y) / len2).clamp(0.0, 1.0)
+            ((p - a).dot(ab) / len2).clamp(0.0, 1.0)
         } else {
             0.0
         };
@@ -379,7 +375,6 @@ impl Tracker {
         }
         let mut observation = Observation::None;
         let mut camera_event = None;
-        let camera_origin = robot_to_world(rig.camera_origin_in_robot(), pose).xy();
         if let Some(c) = &chosen {
             match self.track.update(t_us, c.world)? {
                 UpdateOutcome::Rejected { .. } => chosen = None,
@@ -410,9 +405,10 @@ impl Tracker {
                 camera_event = Some(i);
                 if tracking.is_some() {
                     // The bearing keeps the track alive on its ray until the LiDAR is back.
+                    let origin = robot_to_world(rig.camera_origin_in_robot(), pose).xy();
                     self.track.update_bearing(
                         t_us,
-                        camera_origin,
+                        origin,
                         wrap_angle(pose.yaw + event_bearings[i]),
                     )?;
                 }

@@ -10,7 +10,7 @@
 //! |---|---|
 //! | camera and LiDAR (a fused pair) | position: a point on the robot–person line, `follow_distance` short of the person, facing them |
 //! | camera only | bearing: a point ahead along the camera's bearing, `follow_distance` short of the track's range (a short step when no range is known) |
-//! | LiDAR only (the track's gated cluster) | turn towards it in place, backing off to `follow_distance` if closer than the standoff |
+//! | LiDAR only (the track's gated cluster) | turn towards it in place (the goal moving with them only while they walk away), backing off to `follow_distance` if closer than the standoff |
 //! | neither | follow the track's prediction while it coasts, then hold the pose where the person was lost |
 
 use crate::error::{CoreError, finite};
@@ -54,6 +54,18 @@ pub enum Case {
     LidarOnly,
     /// Neither: hold position (or follow the coasting track).
     Hold,
+}
+
+impl Case {
+    /// A short lowercase word for logs and JSON (`both`, `camera_only`, `lidar_only`, `hold`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Both => "both",
+            Self::CameraOnly => "camera_only",
+            Self::LidarOnly => "lidar_only",
+            Self::Hold => "hold",
+        }
+    }
 }
 
 /// Where the person is expected to be over the horizon: constant velocity from now.
@@ -280,9 +292,7 @@ impl ReferenceLogic {
                 let towards = p - robot.position();
                 let walking_away = track.is_some_and(|t| {
                     let r = towards.norm();
-                    r > 1e-3
-                        && (t.velocity.x * towards.x + t.velocity.y * towards.y) / r
-                            >= WALKING_AWAY_MPS
+                    r > 1e-3 && t.velocity.dot(towards) / r >= WALKING_AWAY_MPS
                 });
                 let goal = if backing_off {
                     standoff_goal(robot, p, follow)

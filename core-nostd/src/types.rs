@@ -87,6 +87,10 @@ impl Point2 {
     pub fn scale(self, k: f32) -> Self {
         Self::new(self.x * k, self.y * k)
     }
+    /// Dot product with another vector.
+    pub fn dot(self, other: Self) -> f32 {
+        self.x * other.x + self.y * other.y
+    }
 }
 
 impl core::ops::Sub for Point2 {

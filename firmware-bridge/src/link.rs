@@ -955,7 +955,8 @@ impl Link {
         if self.state != LinkState::Disconnected
             && let Some(ap) = self.autopilot
         {
-            let silent_us = t.saturating_sub(self.last_heard.max(ap.at_us));
+            // Every frame, heartbeats included, passes through `last_heard`.
+            let silent_us = t.saturating_sub(self.last_heard);
             let heartbeat_age_us = t.saturating_sub(ap.at_us);
             if silent_us > self.cfg.heartbeat_timeout_us
                 || heartbeat_age_us > self.cfg.heartbeat_stale_us

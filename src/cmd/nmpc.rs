@@ -8,7 +8,7 @@ use anyhow::{Context, bail};
 use serde::{Deserialize, Serialize};
 use subtrack_core::nmpc::{Nmpc, NmpcParams, RealField, Solution, Target, Twist};
 use subtrack_core::reference::{
-    Case, Observation, PersonEstimate, PersonPrediction, ReferenceLogic, ReferenceParams,
+    Observation, PersonEstimate, PersonPrediction, ReferenceLogic, ReferenceParams,
 };
 use subtrack_core::{Point2, Point3, Pose2};
 
@@ -299,15 +299,6 @@ fn person(p: &Problem) -> anyhow::Result<Option<PersonPrediction>> {
     }
 }
 
-fn case_name(c: Case) -> &'static str {
-    match c {
-        Case::Both => "both",
-        Case::CameraOnly => "camera_only",
-        Case::LidarOnly => "lidar_only",
-        Case::Hold => "hold",
-    }
-}
-
 /// The target, and the reference that produced it when the four-case inputs were given.
 fn target(p: &Problem, robot: &Pose2) -> anyhow::Result<(Target, Option<ReferenceOut>)> {
     let person = person(p)?;
@@ -362,7 +353,7 @@ fn target(p: &Problem, robot: &Pose2) -> anyhow::Result<(Target, Option<Referenc
                 .update(robot, &obs, track.as_ref())
                 .context("reference logic")?;
             let out = ReferenceOut {
-                case: case_name(r.case),
+                case: r.case.name(),
                 predicted: r.predicted,
                 goal: PoseJson {
                     x: r.goal.x,

@@ -109,7 +109,8 @@ pub struct FusionParams {
     pub align_tolerance_us: TimeUs,
     /// With no scan for this long, event windows are processed alone, µs.
     pub lidar_silence_us: TimeUs,
-    /// A cycle whose newest odometry is older than this has a stale pose, µs (default
+    /// A cycle whose latest odometry sample (at or before its time) is older than this
+    /// has a stale pose, µs (default
     /// 0.5 s; odometry normally arrives at 30 Hz or more). Its detections are not fed
     /// to the track, which would otherwise be placed from where the robot was, and the
     /// command is a stop: the autopilot link is the usual cause, and the bridge stops

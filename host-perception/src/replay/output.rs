@@ -78,15 +78,6 @@ fn v3(p: Point3) -> Vector3 {
     }
 }
 
-pub(crate) fn case_name(c: Case) -> &'static str {
-    match c {
-        Case::Both => "both",
-        Case::CameraOnly => "camera_only",
-        Case::LidarOnly => "lidar_only",
-        Case::Hold => "hold",
-    }
-}
-
 impl OutputWriter {
     pub(crate) fn new(config: &ReplayConfig) -> Self {
         let mut schemas = std::collections::BTreeMap::new();
@@ -371,7 +362,7 @@ impl OutputWriter {
                 timestamp: ts,
                 v: f64::from(c.control.command.v),
                 omega: f64::from(c.control.command.omega),
-                case: case_name(c.reference.case),
+                case: c.reference.case.name(),
                 predicted: c.reference.predicted,
                 status: c.control.status,
                 event_clusters: centroids.len() as u32,
