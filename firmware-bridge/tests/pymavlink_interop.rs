@@ -2,8 +2,9 @@
 //! (message types, rates, field values, signatures) and acts as a PX4-like autopilot for
 //! the offboard sequence; the probe describes it. Loopback only, bounded in time.
 //!
-//! Needs Python with pymavlink: `$SUBTRACK_PYTHON`, else `<workspace>/.venv/bin/python`.
-//! Missing Python or pymavlink fails the test with instructions; it is never skipped.
+//! Python with pymavlink comes from `subtrack_testkit::python()` (`$SUBTRACK_PYTHON`, else
+//! the workspace's `.venv`, created from `tests-py/requirements.txt` on first use). A Python
+//! without pymavlink fails the test; it is never skipped.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use std::io::{BufRead, BufReader};
@@ -18,27 +19,19 @@ use subtrack_bridge::link::{Event, LinkConfig, LinkState, Px4Command};
 use subtrack_bridge::transport::Endpoint;
 use subtrack_bridge::{SigningConfig, SigningKey, VelocityCommand};
 
-const INSTALL: &str = "python3 -m venv .venv && .venv/bin/pip install -r tests-py/requirements.txt \
-                       (run in the workspace root; or point SUBTRACK_PYTHON at a python with pymavlink)";
-
 fn workspace() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
 }
 
 fn python() -> PathBuf {
-    let py = std::env::var_os("SUBTRACK_PYTHON")
-        .map_or_else(|| workspace().join(".venv/bin/python"), PathBuf::from);
+    let py = subtrack_testkit::python();
     let ok = Command::new(&py)
         .args(["-c", "import pymavlink"])
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .status()
         .is_ok_and(|s| s.success());
-    assert!(
-        ok,
-        "pymavlink interop needs Python with pymavlink at {} — install with: {INSTALL}",
-        py.display()
-    );
+    assert!(ok, "pymavlink interop needs Python with pymavlink at {}", py.display());
     py
 }
 

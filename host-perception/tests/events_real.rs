@@ -8,22 +8,9 @@ use std::path::PathBuf;
 
 use subtrack_perception::events::{AnyDecoder, Event, EventReader, Format, Geometry, evt3};
 
+/// The recording, or `None` when the user opted out of real-data tests (never under CI).
 fn data(name: &str) -> Option<PathBuf> {
-    let dir = std::env::var_os("SUBTRACK_DATA_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data"));
-    let p = dir.join("prophesee").join(name);
-    if p.exists() {
-        return Some(p);
-    }
-    if std::env::var("CI").is_ok_and(|v| v == "true") {
-        panic!("{} is missing (CI=true)", p.display());
-    }
-    eprintln!(
-        "SKIPPED: {} not found (set SUBTRACK_DATA_DIR or get the files as described in docs/formats.md)",
-        p.display()
-    );
-    None
+    subtrack_testkit::data_file(&format!("prophesee/{name}"))
 }
 
 fn decode(name: &str) -> Option<(Vec<Event>, Geometry, Format)> {

@@ -2,8 +2,8 @@
 //! independent implementation: the `rosbags` Python package (and the `mcap` package's
 //! reader), run from the workspace's virtual environment.
 //!
-//! Python is found at `$SUBTRACK_PYTHON`, else `<workspace>/.venv/bin/python`; create it
-//! with `python3 -m venv .venv && .venv/bin/pip install rosbags mcap`.
+//! Python comes from `subtrack_testkit::python()` (`$SUBTRACK_PYTHON`, else the workspace's
+//! `.venv`, created from `tests-py/requirements.txt` on first use).
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic, missing_docs)]
 
 use serde_json::{Value, json};
@@ -20,16 +20,7 @@ fn workspace() -> PathBuf {
 }
 
 fn python() -> PathBuf {
-    let p = std::env::var_os("SUBTRACK_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| workspace().join(".venv/bin/python"));
-    assert!(
-        p.exists(),
-        "no Python at {} (set SUBTRACK_PYTHON, or create it: python3 -m venv .venv && \
-         .venv/bin/pip install rosbags mcap)",
-        p.display()
-    );
-    p
+    subtrack_testkit::python()
 }
 
 fn peer(args: &[&str]) -> String {
