@@ -3,7 +3,7 @@
 # that (1) its output lines are byte-identical to the host build's on the same fixture,
 # (2) the instruction and stack budgets in firmware/image/src/budget.rs hold (the image
 # itself fails otherwise), and (3) static RAM + stack fit RAM_BUDGET_BYTES.
-# Usage: firmware/run.sh   (from anywhere; installs qemu-system-arm if missing)
+# Usage: firmware/run.sh   (from anywhere; adds the target and installs qemu-system-arm if missing)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 RAM_BUDGET_BYTES=$((64 * 1024))
@@ -11,6 +11,10 @@ RAM_BUDGET_BYTES=$((64 * 1024))
 FLASH_BUDGET_BYTES=$((320 * 1024))
 out=target/firmware
 mkdir -p "$out"
+
+# The cross target: rust-toolchain.toml names it, but a machine that already had the pinned
+# toolchain does not fetch it by itself.
+rustup target add thumbv7em-none-eabihf >/dev/null 2>&1 || rustup target add thumbv7em-none-eabihf
 
 if ! command -v qemu-system-arm >/dev/null; then
   echo "installing qemu-system-arm"

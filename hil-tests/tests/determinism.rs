@@ -53,3 +53,17 @@ fn same_seed_same_metrics_and_bytes_and_replay_agrees() {
     assert_eq!(summary.cycles, a.metrics.cycles, "{summary:?}");
     assert_eq!(summary.fused, a.metrics.fused_cycles, "{summary:?}");
 }
+
+/// Prints a digest of one closed-loop run's log. `.ci/run` runs this test in the
+/// workspace build and in the simulator crate's own build and compares the two lines:
+/// feature unification must not change the numerics (nalgebra's `libm-force`).
+#[test]
+fn closed_loop_digest() {
+    let run = logged(11);
+    let log = run.log.as_ref().unwrap();
+    // FNV-1a, 64 bit: a stable fingerprint, not a security property.
+    let digest = log.iter().fold(0xcbf2_9ce4_8422_2325_u64, |h, &b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
+    });
+    println!("closed-loop digest: {digest:016x} ({} bytes)", log.len());
+}
