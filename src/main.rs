@@ -1,6 +1,8 @@
 //! `subtrack`: the command-line front end. Argument parsing and dispatch only; every
 //! job lives in a library crate.
 
+#[macro_use]
+mod output;
 mod cmd;
 
 use clap::{Parser, Subcommand};
@@ -44,6 +46,7 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    output::init();
     let cli = Cli::parse();
     let result = RobotConfig::load(cli.config.as_deref())
         .map_err(anyhow::Error::from)
@@ -57,11 +60,6 @@ fn main() -> ExitCode {
             Command::Config(c) => cmd::config::run(c, &cfg),
             Command::Mavlink(c) => cmd::mavlink::run(c, &cfg),
         });
-    match result {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("subtrack: error: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    // Exit codes: docs/cli.md.
+    output::exit(result)
 }

@@ -5,5 +5,6 @@
 pub mod events;
 pub mod fusion;
 pub mod lidar;
+pub mod outfile;
 pub mod replay;
 pub mod ros;

@@ -16,10 +16,10 @@ pub enum Command {
 pub fn run(cmd: Command, cfg: &RobotConfig) -> Result<()> {
     match cmd {
         Command::Check => {
-            print!("{}", cfg.to_toml()?);
-            eprintln!("configuration is valid");
+            out!("{}", cfg.to_toml()?)?;
+            errln!("configuration is valid");
         }
-        Command::Defaults => print!("{}", RobotConfig::default().to_toml()?),
+        Command::Defaults => out!("{}", RobotConfig::default().to_toml()?)?,
     }
     Ok(())
 }

@@ -18,15 +18,15 @@ pub struct Args {
 /// Runs the demo scenario and prints its metrics.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let scn = scenario::by_name("demo").context("the demo scenario is missing")?;
-    eprintln!("subtrack demo: {} (seed {})", scn.description, args.seed);
+    errln!("subtrack demo: {} (seed {})", scn.description, args.seed);
     let out = harness::run_to_dir(&scn, args.seed, &args.out)
         .with_context(|| format!("simulating into {}", args.out.display()))?;
-    print!("{}", out.metrics.table(Some(&out.timing)));
-    super::sim::print_checks(&out);
-    println!(
+    out!("{}", out.metrics.table(Some(&out.timing)))?;
+    super::sim::print_checks(&out)?;
+    outln!(
         "\nwrote {0}/run.mcap (replay: subtrack replay {0}/run.mcap --out {0}/replay.mcap), {0}/report.svg, {0}/metrics.json",
         args.out.display()
-    );
+    )?;
     anyhow::ensure!(out.passed(), "the demo missed its thresholds (see above)");
     Ok(())
 }

@@ -3,15 +3,16 @@
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result};
 use subtrack_config::RobotConfig;
-use subtrack_perception::events::EventReader;
 use subtrack_perception::events::csv::{CsvSink, HEADER};
 use subtrack_perception::events::detector::{Detector, DetectorConfig, Window};
 use subtrack_perception::events::filter::Band;
+use subtrack_perception::events::{Error as EventsError, EventReader};
+use subtrack_perception::outfile::OutputFile;
 
 /// Event-camera subcommands.
 #[derive(Debug, clap::Subcommand)]
@@ -41,52 +42,69 @@ pub enum Command {
 
 /// Runs one subcommand.
 pub fn run(cmd: Command, cfg: &RobotConfig) -> Result<()> {
-    let r = match cmd {
+    // A reader that stops early (`| head`) ends the run quietly (src/output.rs).
+    match cmd {
         Command::Decode { input, output } => decode(&input, output.as_ref()),
         Command::Detect {
             input,
             band,
             window_ms,
         } => detect(&input, band.as_deref(), window_ms, cfg),
-    };
-    // A reader that stops early (`| head`) is not an error.
-    match r {
-        Err(e)
-            if e.downcast_ref::<std::io::Error>()
-                .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe) =>
-        {
-            Ok(())
+    }
+}
+
+/// A decoding fault is damaged input (exit 3); an I/O error is a plain failure.
+fn fault(input: &Path, e: EventsError) -> anyhow::Error {
+    let msg = format!("decoding {}: {e}", input.display());
+    match e {
+        EventsError::Io { .. } => {
+            anyhow::Error::new(e).context(format!("decoding {}", input.display()))
         }
-        r => r,
+        _ => crate::output::damaged(msg),
     }
 }
 
 fn open(input: &PathBuf) -> Result<EventReader<File>> {
-    EventReader::open(input).with_context(|| format!("opening {}", input.display()))
+    EventReader::open(input).map_err(|e| match e {
+        EventsError::Io { .. } => {
+            anyhow::Error::new(e).context(format!("opening {}", input.display()))
+        }
+        _ => crate::output::damaged(format!("opening {}: {e}", input.display())),
+    })
 }
 
 fn decode(input: &PathBuf, output: Option<&PathBuf>) -> Result<()> {
+    // Output = input is refused before anything is opened for writing; the file is
+    // written beside its target and renamed when complete.
+    let mut file = match output {
+        Some(p) => Some(OutputFile::create(p, &[input.as_path()])?),
+        None => None,
+    };
     let mut reader = open(input)?;
-    let mut out: Box<dyn Write> = match output {
-        Some(p) => Box::new(BufWriter::new(
-            File::create(p).with_context(|| format!("creating {}", p.display()))?,
-        )),
-        None => Box::new(BufWriter::new(std::io::stdout().lock())),
+    let mut out: Box<dyn Write + '_> = match file.as_mut() {
+        Some(f) => Box::new(BufWriter::with_capacity(1 << 16, f)),
+        None => Box::new(crate::output::stdout()?),
     };
     out.write_all(HEADER.as_bytes())?;
     let mut sink = CsvSink::default();
-    loop {
+    let result = loop {
         let more = reader.read_chunk(&mut sink);
         // Events decoded before a fault are written before the fault is reported.
         out.write_all(&sink.buf)?;
         sink.buf.clear();
-        if !more.with_context(|| format!("decoding {}", input.display()))? {
-            break;
+        match more {
+            Ok(true) => {}
+            Ok(false) => break Ok(()),
+            Err(e) => break Err(fault(input, e)),
         }
-    }
+    };
     out.flush()?;
+    drop(out);
+    if let Some(f) = file {
+        f.commit()?;
+    }
     let s = reader.stats();
-    eprintln!(
+    errln!(
         "{}: {} {}x{}, {} events, {} skipped before the first time word, {} triggers",
         input.display(),
         reader.format(),
@@ -96,7 +114,7 @@ fn decode(input: &PathBuf, output: Option<&PathBuf>) -> Result<()> {
         s.skipped_before_time,
         s.triggers
     );
-    Ok(())
+    result
 }
 
 fn detect(
@@ -108,22 +126,29 @@ fn detect(
     let mut reader = open(input)?;
     let mut dc = DetectorConfig::new(reader.geometry());
     dc.filter.band = match band {
-        Some(b) => Band::parse(b).with_context(|| format!("--band {b}"))?,
+        Some(b) => Band::parse(b).map_err(|e| crate::output::usage(format!("--band {b}: {e}")))?,
         None => Band {
             lo_hz: cfg.events.band_hz[0],
             hi_hz: cfg.events.band_hz[1],
         },
     };
-    let ms = window_ms.unwrap_or(f64::from(cfg.events.window_ms));
-    anyhow::ensure!(
-        ms.is_finite() && ms >= 1.0,
-        "--window-ms must be at least 1, got {ms}"
-    );
+    let (ms, source) = match window_ms {
+        Some(ms) => (ms, "--window-ms"),
+        None => (
+            f64::from(cfg.events.window_ms),
+            "events.window_ms of the configuration",
+        ),
+    };
+    if !(ms.is_finite() && ms >= 1.0) {
+        return Err(crate::output::usage(format!(
+            "{source} must be at least 1, got {ms}"
+        )));
+    }
     dc.window_us = (ms * 1000.0).round() as u64;
     dc.cluster.tolerance = cfg.events.freq_tolerance;
     dc.cluster.min_pixels = cfg.events.min_pixels;
     let mut det = Detector::new(&dc).context("detector settings")?;
-    let mut out = BufWriter::new(std::io::stdout().lock());
+    let mut out = crate::output::stdout()?;
     let mut lines = String::new();
     let (mut windows, mut clusters) = (0u64, 0u64);
     let start = Instant::now();
@@ -145,14 +170,14 @@ fn detect(
     out.flush()?;
     let secs = start.elapsed().as_secs_f64();
     let n = reader.stats().events;
-    eprintln!(
+    errln!(
         "{}: {n} events in {secs:.3} s ({:.1} Mev/s decode+filter+cluster), {windows} windows, {clusters} clusters, band {}:{} Hz, window {ms} ms",
         input.display(),
         n as f64 / secs.max(1e-9) / 1e6,
         dc.filter.band.lo_hz,
         dc.filter.band.hi_hz,
     );
-    result.with_context(|| format!("decoding {}", input.display()))
+    result.map_err(|e| fault(input, e))
 }
 
 /// Formats one window as a JSON line, keys in the documented order.

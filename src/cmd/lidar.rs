@@ -1,6 +1,6 @@
 //! `subtrack lidar`: LiDAR reflector detection on recorded logs.
 
-use std::io::{BufReader, BufWriter, Write};
+use std::io::{BufReader, Write};
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
@@ -47,18 +47,20 @@ pub fn run(cmd: Command, cfg: &RobotConfig) -> Result<()> {
     }
     let topic = topic.unwrap_or_else(|| cfg.topics.points.clone());
     let f = std::fs::File::open(&input).with_context(|| format!("opening {}", input.display()))?;
-    let mut out = BufWriter::new(std::io::stdout().lock());
+    let mut out = crate::output::stdout()?;
     let s = detect_lidar(BufReader::new(f), &topic, &params, hint, &mut out)
         .with_context(|| format!("reading {}", input.display()))?;
     out.flush()?;
-    eprintln!("{}: {} scans on {topic}", input.display(), s.scans);
+    errln!("{}: {} scans on {topic}", input.display(), s.scans);
     for (i, e) in &s.faults {
-        eprintln!("  message #{i}: {e}");
+        errln!("  message #{i}: {e}");
     }
     if let Some(stop) = &s.stopped {
-        eprintln!(
+        errln!(
             "  reading stopped after {} messages, {} bytes into the file: {}",
-            stop.messages, stop.byte_offset, stop.error
+            stop.messages,
+            stop.byte_offset,
+            stop.error
         );
     }
     Ok(())

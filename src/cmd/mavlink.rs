@@ -71,7 +71,7 @@ pub fn run(cmd: Command, cfg: &RobotConfig) -> Result<()> {
                 Duration::from_secs_f64(seconds),
                 link_config(cfg)?,
             )?;
-            print!("{report}");
+            out!("{report}")?;
             if report.autopilot.is_none() {
                 bail!(
                     "no heartbeat from the autopilot {}/{} on {url}",

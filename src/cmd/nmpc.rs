@@ -481,7 +481,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         x: p.velocity.x,
         y: p.velocity.y,
     });
-    println!("{}", serde_json::to_string_pretty(&out)?);
+    outln!("{}", serde_json::to_string_pretty(&out)?)?;
     Ok(())
 }
 

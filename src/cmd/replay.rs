@@ -105,7 +105,7 @@ pub fn run(args: Args, cfg: &RobotConfig) -> Result<()> {
     }
     let summary = replay_file(&args.input, &args.out, &rc, cfg.nmpc_params())
         .with_context(|| format!("replaying {}", args.input.display()))?;
-    eprint!("{summary}");
-    eprintln!("wrote {}", args.out.display());
+    err!("{summary}");
+    errln!("wrote {}", args.out.display());
     Ok(())
 }

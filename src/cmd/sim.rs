@@ -30,28 +30,29 @@ pub struct Args {
 }
 
 /// Prints each threshold check of a run.
-pub fn print_checks(out: &harness::RunOutcome) {
-    println!("checks:");
+pub fn print_checks(out: &harness::RunOutcome) -> std::io::Result<()> {
+    outln!("checks:")?;
     for c in &out.checks {
-        println!(
+        outln!(
             "  [{}] {}: {}",
             if c.ok { " ok " } else { "FAIL" },
             c.name,
             c.detail
-        );
+        )?;
     }
+    Ok(())
 }
 
 /// Runs the chosen scenario (or lists them).
 pub fn run(args: Args) -> anyhow::Result<()> {
     if args.list {
         for s in scenario::all() {
-            println!(
+            outln!(
                 "{:<16} {:>6.0} s  {}",
                 s.name,
                 s.duration_s(),
                 s.description
-            );
+            )?;
         }
         return Ok(());
     }
@@ -75,16 +76,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .with_context(|| format!("simulating {name}"))?,
     };
     if args.json {
-        println!("{}", out.to_json());
+        outln!("{}", out.to_json())?;
     } else {
-        print!("{}", out.metrics.table(Some(&out.timing)));
-        print_checks(&out);
+        out!("{}", out.metrics.table(Some(&out.timing)))?;
+        print_checks(&out)?;
     }
     if let Some(dir) = &args.out {
-        println!(
+        outln!(
             "wrote {0}/run.mcap, {0}/report.svg, {0}/metrics.json",
             dir.display()
-        );
+        )?;
     }
     let failed = out.checks.iter().filter(|c| !c.ok).count();
     anyhow::ensure!(failed == 0, "{failed} check(s) failed");
