@@ -5,6 +5,7 @@
 pub mod events;
 pub mod fusion;
 pub mod lidar;
+pub mod ouster;
 pub mod outfile;
 pub mod replay;
 pub mod ros;

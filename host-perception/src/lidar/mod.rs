@@ -171,6 +171,22 @@ impl LidarDetector {
         Ok(&self.out)
     }
 
+    /// Clusters points filtered elsewhere (the Ouster UDP input keeps them at decode
+    /// time) and records the filter's counts and threshold, as [`LidarDetector::detect`]
+    /// does for a `PointCloud2`.
+    pub fn detect_kept(
+        &mut self,
+        kept: &[KeptPoint],
+        stats: FilterStats,
+        threshold: f32,
+        event_clusters: usize,
+    ) -> &ScanDetections {
+        self.out.stats = stats;
+        self.out.threshold = threshold;
+        self.cluster(kept, event_clusters);
+        &self.out
+    }
+
     /// Clusters already-filtered points (`event_clusters` is `n`, as in
     /// [`LidarDetector::detect`]); the clusters are also kept in the last detections.
     pub fn cluster(&mut self, kept: &[KeptPoint], event_clusters: usize) -> &[Cluster] {

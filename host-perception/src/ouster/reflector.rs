@@ -1,0 +1,131 @@
+//! The live path: only the returns bright enough to be a retro-reflector are kept, at
+//! decode time, as the same [`KeptPoint`]s the `PointCloud2` filter produces, so the
+//! clustering and everything after it is unchanged. A 262,144-pixel scan touches two
+//! bytes per pixel and computes x, y, z only for the few kept ones.
+
+use super::frame::FrameSink;
+use super::packet::Column;
+use super::xyz::XyzLut;
+use crate::lidar::{FilterParams, FilterStats, KeptPoint, Threshold, ValueField};
+use std::sync::Arc;
+use thiserror::Error;
+
+/// A filter the decode-time path cannot apply.
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+pub enum ReflectorError {
+    /// Only `reflectivity` is thresholded at decode time.
+    #[error("the Ouster UDP input thresholds `reflectivity` only, not `{0}`")]
+    Field(String),
+}
+
+/// The decode-time filter, in the packet's units.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ReflectorFilter {
+    /// Keep pixels whose reflectivity is at least this.
+    pub threshold: f32,
+    /// Nearest range kept, mm.
+    pub min_range_mm: u32,
+    /// Farthest range kept, mm.
+    pub max_range_mm: u32,
+}
+
+impl ReflectorFilter {
+    /// The filter of the detector's parameters. An adaptive threshold needs the whole
+    /// scan, so here it uses its floor.
+    pub fn from_params(p: &FilterParams) -> Result<Self, ReflectorError> {
+        if p.field != ValueField::Reflectivity {
+            return Err(ReflectorError::Field(p.field.name().to_owned()));
+        }
+        let threshold = match p.threshold {
+            Threshold::Fixed(t) => t,
+            Threshold::Adaptive { floor, .. } => floor,
+        };
+        let mm = |m: f32| {
+            (f64::from(m.max(0.0)) * 1000.0)
+                .ceil()
+                .min(f64::from(u32::MAX)) as u32
+        };
+        Ok(Self {
+            threshold,
+            min_range_mm: mm(p.min_range),
+            max_range_mm: (f64::from(p.max_range.max(0.0)) * 1000.0)
+                .floor()
+                .min(f64::from(u32::MAX)) as u32,
+        })
+    }
+}
+
+/// One scan's reflector returns, filled column by column by the assembler.
+#[derive(Debug, Clone)]
+pub struct ReflectorScan {
+    lut: Arc<XyzLut>,
+    filter: ReflectorFilter,
+    /// The frame id.
+    pub frame_id: u16,
+    /// The kept points, in column arrival order.
+    pub kept: Vec<KeptPoint>,
+    /// The measurement id of each kept point (for its column's time).
+    pub kept_column: Vec<u16>,
+    /// Column timestamps, ns (0 for columns that did not arrive).
+    pub timestamps: Vec<u64>,
+    /// What the filter did (the same counts as the `PointCloud2` filter's).
+    pub stats: FilterStats,
+}
+
+impl ReflectorScan {
+    /// A scan using `lut` for x, y, z and `filter` for the threshold.
+    pub fn new(lut: Arc<XyzLut>, filter: ReflectorFilter) -> Self {
+        Self {
+            timestamps: vec![0; lut.width],
+            lut,
+            filter,
+            frame_id: 0,
+            kept: Vec::new(),
+            kept_column: Vec::new(),
+            stats: FilterStats::default(),
+        }
+    }
+
+    /// The threshold used.
+    pub fn threshold(&self) -> f32 {
+        self.filter.threshold
+    }
+}
+
+impl FrameSink for ReflectorScan {
+    fn start(&mut self, frame_id: u16) {
+        self.frame_id = frame_id;
+        self.kept.clear();
+        self.kept_column.clear();
+        self.timestamps.fill(0);
+        self.stats = FilterStats::default();
+    }
+
+    fn column(&mut self, col: &Column<'_>) {
+        let v = usize::from(col.measurement_id);
+        if let Some(t) = self.timestamps.get_mut(v) {
+            *t = col.timestamp;
+        }
+        let f = self.filter;
+        let h = self.lut.height;
+        self.stats.total += h as u32;
+        for u in 0..h {
+            let (range, refl) = col.range_reflectivity(u);
+            let value = f32::from(refl);
+            if value < f.threshold {
+                self.stats.below_threshold += 1;
+            } else if range == 0 {
+                self.stats.zero_range += 1;
+            } else if range < f.min_range_mm || range > f.max_range_mm {
+                self.stats.out_of_range += 1;
+            } else {
+                self.stats.kept += 1;
+                self.kept.push(KeptPoint {
+                    p: self.lut.point(u, v, range),
+                    value,
+                });
+                self.kept_column.push(col.measurement_id);
+            }
+        }
+    }
+}
