@@ -7,7 +7,7 @@
 
 use subtrack_core::ImageCentroid;
 
-use super::filter::{Limits, PERIOD_UNIT_US, Pixel};
+use super::filter::PERIOD_UNIT_US;
 
 /// Clusters kept per window; more are counted in [`ClusterStats::dropped`].
 pub const MAX_CLUSTERS: usize = 256;
@@ -75,6 +75,19 @@ pub struct ClusterStats {
     pub dropped: u64,
 }
 
+/// What the clustering reads of the filter's per-pixel state, for pixel index
+/// `y * width + x` in the window being closed.
+pub(crate) trait PixelStates {
+    /// Listed as locked in this window and still locked (an index outside is not).
+    fn usable(&self, i: usize) -> bool;
+    /// The locked period in [`PERIOD_UNIT_US`] (see `filter::Pixel::locked_period`).
+    fn locked_period(&self, i: usize) -> u32;
+    /// Events of the pixel in this window (saturating at 255).
+    fn count(&self, i: usize) -> u32;
+    /// Start of the last pulse per polarity (us, wrapping).
+    fn pulses(&self, i: usize) -> [u32; 2];
+}
+
 /// Workspace of the clustering, sized by the sensor at set-up.
 #[derive(Debug, Clone)]
 pub(crate) struct Clusterer {
@@ -103,24 +116,15 @@ impl Clusterer {
         }
     }
 
-    /// Clusters the `active` pixels (those listed as locked in the window with `stamp`),
-    /// into `self.clusters`. `t_end` and `window_us` locate the window, to rebuild full
-    /// pulse times.
-    pub fn run(
-        &mut self,
-        px: &[Pixel],
-        active: &[u32],
-        stamp: u8,
-        l: &Limits,
-        t_end: u64,
-        window_us: u64,
-    ) {
+    /// Clusters the `active` pixels (those listed as locked in the current window) of
+    /// `px` into `self.clusters`. `t_end` and `window_us` locate the window, to rebuild
+    /// full pulse times.
+    pub fn run<P: PixelStates>(&mut self, px: &P, active: &[u32], t_end: u64, window_us: u64) {
         self.clusters.clear();
         let (w, h) = (self.width, self.height);
-        let usable = |p: &Pixel| p.stamp == stamp && p.listed != 0 && p.locked_period(l) != 0;
         for &seed in active {
             let s = seed as usize;
-            if self.label[s] || !px.get(s).is_some_and(usable) {
+            if self.label[s] || !px.usable(s) {
                 continue;
             }
             self.label[s] = true;
@@ -131,19 +135,18 @@ impl Clusterer {
             let (mut tf, mut tl) = (u64::MAX, 0u64);
             while let Some(i) = self.stack.pop() {
                 let i = i as usize;
-                let p = &px[i];
-                let per = p.locked_period(l);
+                let per = px.locked_period(i);
                 let (x, y) = (i % w, i / w);
                 n += 1;
                 sx += x as u64;
                 sy += y as u64;
-                ev += u32::from(p.count);
+                ev += px.count(i);
                 sf += 1e6 / f64::from(per * PERIOD_UNIT_US);
                 x0 = x0.min(x as u16);
                 x1 = x1.max(x as u16);
                 y0 = y0.min(y as u16);
                 y1 = y1.max(y as u16);
-                for &pt in &p.pulse {
+                for pt in px.pulses(i) {
                     // Only pulses inside this window (the other polarity's last pulse may
                     // be older).
                     let age = u64::from((t_end as u32).wrapping_sub(pt));
@@ -167,8 +170,7 @@ impl Clusterer {
                         if self.label[j] {
                             continue;
                         }
-                        let q = &px[j];
-                        if !usable(q) || q.locked_period(l).abs_diff(per) > tol {
+                        if !px.usable(j) || px.locked_period(j).abs_diff(per) > tol {
                             continue;
                         }
                         self.label[j] = true;

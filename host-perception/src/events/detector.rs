@@ -205,14 +205,13 @@ impl Detector {
     }
 
     fn close<F: FnMut(&Window<'_>)>(&mut self, on_window: &mut F) {
-        self.clusterer.run(
-            &self.px,
-            &self.active,
-            self.stamp,
-            &self.limits,
-            self.t_end,
-            self.window_us,
-        );
+        let view = super::reference::View {
+            px: &self.px,
+            stamp: self.stamp,
+            limits: &self.limits,
+        };
+        self.clusterer
+            .run(&view, &self.active, self.t_end, self.window_us);
         self.stats.windows += 1;
         on_window(&Window {
             t_start: self.t_start,

@@ -22,6 +22,7 @@ pub mod evt3;
 pub mod filter;
 pub mod header;
 pub mod reader;
+pub mod reference;
 pub mod synth;
 
 pub use error::{DecodeError, DecodeErrorKind, Error};
