@@ -331,6 +331,7 @@ fn nmpc_linearisations_agree_with_clarabel() {
     };
     let mut rng = Rng(0x5eed_0000_2222_0002);
     let mut tally = Tally::default();
+    let mut restoration = 0;
     // Random situations, with and without a person, feasible and not.
     for case in 0..CASES {
         let mut nmpc = Nmpc::<f64, N>::new(params).unwrap();
@@ -369,6 +370,11 @@ fn nmpc_linearisations_agree_with_clarabel() {
             standoff: 1.5,
         };
         nmpc.solve(&pose, u, &target).unwrap();
+        // The OCP's QPs; a restoration QP (no tracking cost: nearly an LP) is not one.
+        if nmpc.last_qp_restores() {
+            restoration += 1;
+            continue;
+        }
         tally.add(compare(nmpc.last_qp(), &format!("nmpc case {case}")));
     }
     // Scripted: the QPs met along a closed-loop follow, including the transients.
@@ -391,7 +397,7 @@ fn nmpc_linearisations_agree_with_clarabel() {
     for i in 0..300 {
         let target = Target::from(&reference(&robot, &person, 1.5));
         let sol = nmpc.solve(&robot.pose(), u, &target).unwrap();
-        if i % SCRIPTED_EVERY == 0 {
+        if i % SCRIPTED_EVERY == 0 && !nmpc.last_qp_restores() {
             tally.add(compare(nmpc.last_qp(), &format!("scripted step {i}")));
         }
         u = Twist {
@@ -403,6 +409,7 @@ fn nmpc_linearisations_agree_with_clarabel() {
         person.advance(if i < 200 { 0.75 } else { 0.0 }, 1.0, turn, 0.05);
     }
     tally.check("NMPC linearisations (random and scripted)");
+    println!("random cases whose last QP was a restoration QP (not compared): {restoration}");
     println!(
         "most ADMM iterations in one case: {}",
         ITERATIONS.load(std::sync::atomic::Ordering::Relaxed)

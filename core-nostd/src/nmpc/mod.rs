@@ -14,6 +14,7 @@
 
 pub mod model;
 pub mod qp;
+mod sqp;
 
 use nalgebra::SVector;
 
@@ -25,7 +26,8 @@ use crate::error::{CoreError, finite};
 use crate::reference::{PersonPrediction, Reference};
 use crate::types::{Point2, Pose2, wrap_angle};
 use model::{InputVec, StateVec, cst, step, step_jacobians};
-use qp::{Admm, LinearQp, QpSettings, QpStatus};
+use qp::{Admm, LinearQp, QpSettings};
+use sqp::{Phase, RESTORE_RATE_SCALE, SqpEnd};
 
 /// The default horizon: 40 steps of 50 ms, 2 s.
 pub const DEFAULT_HORIZON: usize = 40;
@@ -62,17 +64,26 @@ pub struct NmpcParams {
     pub dv_max: f32,
     /// Greatest change of ω per step, rad/s (default 0.15, i.e. 3 rad/s² at 50 ms).
     pub domega_max: f32,
-    /// Extra distance added to the standoff inside the optimiser, metres, to absorb the
-    /// linearisation of the dynamics (default 0.05).
+    /// Safety margin added to the standoff, metres (default 0.05): the OCP keeps
+    /// `‖p_k − o_k‖ ≥ standoff + standoff_margin` (docs/nmpc.md), a buffer against the
+    /// prediction's and the solver's errors.
     pub standoff_margin: f32,
     /// Exact-penalty weight per metre of standoff intrusion per step (default 200).
     pub standoff_penalty: f32,
     /// Whether the goal moves with the person's predicted velocity over the horizon
     /// (default true), so the robot follows without lag.
     pub goal_follows_person: bool,
-    /// Most SQP iterations per solve (default 1, the real-time iteration: one QP per
-    /// cycle, the warm start carrying the convergence across cycles).
+    /// Most SQP iterations per warm solve (default 1, the real-time iteration: one QP
+    /// per cycle, the warm start carrying the convergence across cycles).
     pub max_sqp_iterations: u32,
+    /// Most SQP iterations of a cold solve (no warm start: acquisition, after a loss or
+    /// a [`Nmpc::reset`]), which iterates until converged or this cap (default 30).
+    pub cold_sqp_iterations: u32,
+    /// Trial radii of a cold solve's restoration phase, the bisection that looks for
+    /// the plan of greatest least distance when the standoff is not kept (default 8).
+    pub restore_trials: u32,
+    /// SQP iterations per restoration trial of a cold solve (default 4).
+    pub restore_iterations: u32,
     /// The SQP stops when no planned input moves by more than this (default 1e-3).
     pub sqp_tolerance: f32,
     /// Settings of the QP solver (iteration cap, tolerances, ρ).
@@ -99,6 +110,9 @@ impl Default for NmpcParams {
             standoff_penalty: 200.0,
             goal_follows_person: true,
             max_sqp_iterations: 1,
+            cold_sqp_iterations: 30,
+            restore_trials: 8,
+            restore_iterations: 4,
             sqp_tolerance: 1e-3,
             qp: QpSettings::default(),
         }
@@ -150,6 +164,15 @@ impl NmpcParams {
         positive(self.standoff_penalty, "standoff_penalty")?;
         if self.max_sqp_iterations == 0 || self.max_sqp_iterations > 20 {
             return Err(CoreError::InvalidParameter("max_sqp_iterations"));
+        }
+        if self.cold_sqp_iterations == 0 || self.cold_sqp_iterations > 200 {
+            return Err(CoreError::InvalidParameter("cold_sqp_iterations"));
+        }
+        if self.restore_trials == 0 || self.restore_trials > 30 {
+            return Err(CoreError::InvalidParameter("restore_trials"));
+        }
+        if self.restore_iterations == 0 || self.restore_iterations > 50 {
+            return Err(CoreError::InvalidParameter("restore_iterations"));
         }
         positive(self.sqp_tolerance, "sqp_tolerance")?;
         let q = &self.qp;
@@ -291,6 +314,22 @@ pub struct Nmpc<T: RealField + Copy, const N: usize = DEFAULT_HORIZON> {
     warm: Option<[InputVec<T>; N]>,
     person: [SVector<T, 2>; N],
     goal: [StateVec<T>; N],
+    /// Line search: the plan the step starts from and the QP's step.
+    ubase: [InputVec<T>; N],
+    udir: [InputVec<T>; N],
+    /// Restoration: the best plan found so far.
+    ubest: [InputVec<T>; N],
+    /// The current solve's start state, previous input, person flag, OCP keep-out
+    /// radius (standoff + margin) and exact-penalty weight.
+    z0: StateVec<T>,
+    a0: InputVec<T>,
+    has_person: bool,
+    radius: T,
+    penalty: T,
+    /// While the standoff cannot be kept: the greatest least distance found last cycle.
+    restoring: Option<T>,
+    /// Whether the last QP filled was one of the restoration phase.
+    last_restores: bool,
 }
 
 /// Clamps without the panics of the std `clamp` on odd bounds.
@@ -339,6 +378,16 @@ impl<T: RealField + Copy, const N: usize> Nmpc<T, N> {
             warm: None,
             person: [SVector::zeros(); N],
             goal: [StateVec::zeros(); N],
+            ubase: [InputVec::zeros(); N],
+            udir: [InputVec::zeros(); N],
+            ubest: [InputVec::zeros(); N],
+            z0: StateVec::zeros(),
+            a0: InputVec::zeros(),
+            has_person: false,
+            radius: T::zero(),
+            penalty: T::one(),
+            restoring: None,
+            last_restores: false,
         })
     }
 
@@ -350,12 +399,19 @@ impl<T: RealField + Copy, const N: usize> Nmpc<T, N> {
     /// Forgets the warm start (after a reset, a long pause, or a jump in the state).
     pub fn reset(&mut self) {
         self.warm = None;
+        self.restoring = None;
         self.admm.reset_multipliers();
     }
 
     /// The QP of the last SQP iteration (for inspection and for cross-checks).
     pub fn last_qp(&self) -> &LinearQp<T, N> {
         &self.qp
+    }
+
+    /// Whether [`Self::last_qp`] belongs to the restoration phase (no tracking cost,
+    /// scaled rate weights, a trial radius) rather than to the OCP's tracking phase.
+    pub fn last_qp_restores(&self) -> bool {
+        self.last_restores
     }
 
     fn input_bounds(&self) -> (InputVec<T>, InputVec<T>, InputVec<T>) {
@@ -420,38 +476,45 @@ impl<T: RealField + Copy, const N: usize> Nmpc<T, N> {
         f
     }
 
-    /// Least distance to the person over the plan and the greatest intrusion.
-    fn distances(&self, has_person: bool, standoff: T) -> (T, T) {
-        if !has_person {
+    /// Least distance to the person over the plan and the greatest intrusion into the
+    /// OCP's keep-out radius (standoff + margin).
+    fn distances(&self) -> (T, T) {
+        if !self.has_person {
             return (cst(f32::INFINITY), T::zero());
         }
-        let mut dmin: T = cst(f32::INFINITY);
-        for k in 0..N {
-            let dx = self.zbar[k][0] - self.person[k][0];
-            let dy = self.zbar[k][1] - self.person[k][1];
-            dmin = dmin.min((dx * dx + dy * dy).sqrt());
-        }
-        (dmin, (standoff - dmin).max(T::zero()))
+        let dmin = self.min_distance();
+        (dmin, (self.radius - dmin).max(T::zero()))
     }
 
-    /// Fills the QP from the linearisation about `zbar`/`dubar`.
-    fn linearize(&mut self, z0: &StateVec<T>, has_person: bool, standoff: T) {
+    /// Fills the QP of `phase` from the linearisation about `zbar`/`dubar`.
+    fn linearize(&mut self, phase: Phase<T>) {
         let p = &self.params;
         let dt: T = cst(p.dt);
-        let (wp, wh, wt): (T, T, T) = (cst(p.w_position), cst(p.w_heading), cst(p.w_terminal));
-        let (wv, ww): (T, T) = (cst(p.w_v), cst(p.w_omega));
+        let (mut wp, mut wh, wt): (T, T, T) =
+            (cst(p.w_position), cst(p.w_heading), cst(p.w_terminal));
+        let (mut wv, mut ww): (T, T) = (cst(p.w_v), cst(p.w_omega));
+        let mut rate_scale = T::one();
+        let keep = match phase {
+            Phase::Track => self.radius,
+            Phase::Restore { radius } => {
+                (wp, wh, wv, ww) = (T::zero(), T::zero(), T::zero(), T::zero());
+                rate_scale = cst(RESTORE_RATE_SCALE);
+                radius
+            }
+        };
         let (lo, hi, rate) = self.input_bounds();
+        let (z0, has_person) = (self.z0, self.has_person);
+        self.last_restores = matches!(phase, Phase::Restore { .. });
         let qp = &mut self.qp;
-        qp.z0 = *z0;
-        qp.r_diag = InputVec::new(cst(p.w_dv), cst(p.w_domega));
+        qp.z0 = z0;
+        qp.r_diag = InputVec::new(cst(p.w_dv), cst(p.w_domega)) * rate_scale;
         qp.du_min = -rate;
         qp.du_max = rate;
         qp.u_min = lo;
         qp.u_max = hi;
-        qp.penalty = cst(p.standoff_penalty);
-        let keep = standoff + cst(p.standoff_margin);
+        qp.penalty = self.penalty;
         let tiny: T = cst(1e-6);
-        let mut prev = *z0;
+        let mut prev = z0;
         for k in 0..N {
             let (next, a, b) = step_jacobians(&prev, &self.dubar[k], dt);
             qp.a[k] = a;
@@ -498,39 +561,125 @@ impl<T: RealField + Copy, const N: usize> Nmpc<T, N> {
         }
     }
 
-    /// The safe fallback plan: brake (or back off from a close person ahead) and stop
-    /// turning, within the rate limits.
-    fn fallback(&mut self, z0: &StateVec<T>, has_person: bool, standoff: T) {
-        let (lo, hi, _) = self.input_bounds();
+    /// The safe fallback after a numerical failure: brake (or back off from a close
+    /// person ahead, forward from one behind) and stop turning, within the rate limits.
+    fn fallback(&mut self) {
+        let (lo, hi, rate) = self.input_bounds();
+        let z0 = self.z0;
         let mut v_goal = T::zero();
-        if has_person {
+        if self.has_person {
             let o = self.person[0];
             let (s, c) = z0[2].sin_cos();
             let ahead = (o[0] - z0[0]) * c + (o[1] - z0[1]) * s;
             let dist = ((o[0] - z0[0]) * (o[0] - z0[0]) + (o[1] - z0[1]) * (o[1] - z0[1])).sqrt();
-            let close = dist < standoff + cst(self.params.standoff_margin);
-            if close && ahead > T::zero() {
+            if dist < self.radius && ahead > T::zero() {
                 v_goal = lo[0];
-            } else if close && ahead < T::zero() {
+            } else if dist < self.radius && ahead < T::zero() {
                 v_goal = hi[0];
             }
         }
-        self.escape(z0, v_goal);
-    }
-
-    /// The straight escape plan: v towards `v_goal` and ω towards 0 at the rate limits.
-    fn escape(&mut self, z0: &StateVec<T>, v_goal: T) {
-        let (_, _, rate) = self.input_bounds();
-        let mut prev = InputVec::new(z0[3], z0[4]);
+        let mut prev = self.a0;
         for k in 0..N {
             let v = clampt(v_goal, prev[0] - rate[0], prev[0] + rate[0]);
             let w = clampt(T::zero(), prev[1] - rate[1], prev[1] + rate[1]);
             self.ubar[k] = InputVec::new(v, w);
             prev = self.ubar[k];
         }
-        let a0 = InputVec::new(z0[3], z0[4]);
+        let a0 = self.a0;
         self.make_admissible(&a0);
-        self.rollout(z0);
+        self.rollout(&z0);
+    }
+
+    /// The SQP of one solve from the warm-started plan; returns (status, SQP iterations,
+    /// QP iterations) and leaves the plan in `ubar`/`zbar`.
+    ///
+    /// Warm: `max_sqp_iterations` globalised iterations (the real-time scheme), or, while
+    /// the standoff cannot be kept, one restoration trial. Cold: the globalised SQP until
+    /// converged or `cold_sqp_iterations`; if its plan intrudes, the restoration phase
+    /// looks for a plan that keeps the radius (then the SQP resumes from it with a
+    /// stiffer penalty) or else returns the plan of greatest least distance, `Infeasible`.
+    fn iterate(&mut self, cold: bool) -> (SolveStatus, u32, u32) {
+        let p = self.params;
+        let tol: T = cst(p.qp.eps_standoff);
+        let cap = if cold {
+            p.cold_sqp_iterations
+        } else {
+            p.max_sqp_iterations
+        };
+        if cold {
+            self.seed_plan(Phase::Track);
+        }
+        let run = self.sqp(Phase::Track, cap);
+        let (mut sqp_it, mut qp_it) = (run.iterations, run.qp_iterations);
+        if run.end == SqpEnd::NumericalError || !self.plan_is_finite() {
+            self.fallback();
+            self.reset();
+            return (SolveStatus::NumericalError, sqp_it, qp_it);
+        }
+        let mut status = Self::status_of(run.end);
+        // Cold: the plan must keep the OCP's radius. Warm (one real-time iteration): a
+        // plan inside the margin but outside the standoff is an iterate on its way, the
+        // next cycles finish it; one inside the standoff starts the restoration.
+        let slack: T = if cold {
+            T::zero()
+        } else {
+            cst(p.standoff_margin)
+        };
+        if !self.has_person || self.distances().1 <= tol + slack {
+            self.restoring = None;
+            return (status, sqp_it, qp_it);
+        }
+        let (start, trials, iterations) = match (cold, self.restoring) {
+            (true, _) => (self.radius, p.restore_trials, p.restore_iterations),
+            (false, None) => (self.radius, 1, 1),
+            (false, Some(prev)) => {
+                let step = ((self.radius - prev) * cst(0.25)).max(cst(0.02));
+                ((prev + step).min(self.radius), 1, 1)
+            }
+        };
+        let (best, q, s) = self.maximise_distance(start, trials, iterations);
+        (sqp_it, qp_it) = (sqp_it + s, qp_it + q);
+        if best >= self.radius - tol && cold {
+            // A plan keeps the radius: optimise from it with a stiffer penalty, and keep
+            // the restored plan if the optimum found still intrudes.
+            self.penalty *= cst(10.0);
+            let run = self.sqp(Phase::Track, cap);
+            (sqp_it, qp_it) = (sqp_it + run.iterations, qp_it + run.qp_iterations);
+            status = Self::status_of(run.end);
+            if run.end == SqpEnd::NumericalError || self.distances().1 > tol {
+                self.ubar = self.ubest;
+                let (a0, z0) = (self.a0, self.z0);
+                self.make_admissible(&a0);
+                self.rollout(&z0);
+                status = SolveStatus::IterationLimit;
+            }
+            self.restoring = None;
+            return (status, sqp_it, qp_it);
+        }
+        (self.restoration_status(best, slack), sqp_it, qp_it)
+    }
+
+    /// The status after a restoration phase that reached least distance `best`.
+    fn restoration_status(&mut self, best: T, slack: T) -> SolveStatus {
+        if best >= self.radius - slack - cst::<T>(self.params.qp.eps_standoff) {
+            self.restoring = None;
+            SolveStatus::IterationLimit
+        } else {
+            self.restoring = Some(best);
+            SolveStatus::Infeasible
+        }
+    }
+
+    fn status_of(end: SqpEnd) -> SolveStatus {
+        match end {
+            SqpEnd::Converged => SolveStatus::Converged,
+            SqpEnd::NumericalError => SolveStatus::NumericalError,
+            SqpEnd::Capped | SqpEnd::Stalled => SolveStatus::IterationLimit,
+        }
+    }
+
+    fn plan_is_finite(&self) -> bool {
+        self.objective().is_finite() && self.zbar.iter().all(|z| z.iter().all(|x| x.is_finite()))
     }
 
     /// One control cycle: the plan from the robot's pose and previous command towards
@@ -577,6 +726,7 @@ impl<T: RealField + Copy, const N: usize> Nmpc<T, N> {
             }
         }
         // Warm start: the previous plan shifted by one step, or hold the last command.
+        let cold = self.warm.is_none();
         match &self.warm {
             Some(w) => {
                 for k in 0..N {
@@ -587,74 +737,23 @@ impl<T: RealField + Copy, const N: usize> Nmpc<T, N> {
             None => {
                 self.ubar = [a0; N];
                 self.admm.reset_multipliers();
+                self.restoring = None;
             }
         }
+        self.z0 = z0;
+        self.a0 = a0;
+        self.has_person = has_person;
+        self.radius = standoff + cst(p.standoff_margin);
+        self.penalty = cst(p.standoff_penalty);
         self.make_admissible(&a0);
         self.rollout(&z0);
 
-        let mut status = SolveStatus::IterationLimit;
-        let mut sqp_iterations = 0;
-        let mut qp_iterations = 0;
-        for _ in 0..p.max_sqp_iterations {
-            sqp_iterations += 1;
-            self.linearize(&z0, has_person, standoff);
-            self.admm.init_split(&self.qp, &self.zbar, &self.dubar);
-            let report = self.admm.solve(&self.qp, &p.qp);
-            qp_iterations += report.iterations;
-            if report.status == QpStatus::NumericalError {
-                status = SolveStatus::NumericalError;
-                break;
-            }
-            let mut moved = T::zero();
-            for k in 0..N {
-                let u = InputVec::new(self.admm.z[k][3], self.admm.z[k][4]);
-                moved = moved.max((u - self.ubar[k]).amax());
-                self.ubar[k] = u;
-            }
-            self.make_admissible(&a0);
-            self.rollout(&z0);
-            if !moved.is_finite() {
-                status = SolveStatus::NumericalError;
-                break;
-            }
-            if moved <= cst(p.sqp_tolerance) && report.status == QpStatus::Solved {
-                status = SolveStatus::Converged;
-                break;
-            }
-        }
-        let mut cost = self.objective();
-        let finite_plan =
-            cost.is_finite() && self.zbar.iter().all(|z| z.iter().all(|x| x.is_finite()));
-        if status == SolveStatus::NumericalError || !finite_plan {
-            status = SolveStatus::NumericalError;
-            self.fallback(&z0, has_person, standoff);
-            self.reset();
-            cost = self.objective();
-        } else {
+        let (status, sqp_iterations, qp_iterations) = self.iterate(cold);
+        let cost = self.objective();
+        if status != SolveStatus::NumericalError {
             self.warm = Some(self.ubar);
         }
-        let (mut min_distance, mut max_violation) = self.distances(has_person, standoff);
-        if status != SolveStatus::NumericalError && max_violation > cst(1e-3) {
-            // No admissible plan keeps the standoff: the safest admissible command is to
-            // back straight off (forward off when the person comes from behind) at the
-            // full rate limit, ω to zero. Against a person charging along the robot's
-            // axis that is the escape that keeps the largest distance (docs/nmpc.md).
-            status = SolveStatus::Infeasible;
-            let k = (0..N)
-                .find(|&k| {
-                    let dx = self.zbar[k][0] - self.person[k][0];
-                    let dy = self.zbar[k][1] - self.person[k][1];
-                    (dx * dx + dy * dy).sqrt() < standoff
-                })
-                .unwrap_or(0);
-            let (s, c) = z0[2].sin_cos();
-            let ahead = (self.person[k][0] - z0[0]) * c + (self.person[k][1] - z0[1]) * s;
-            let (lo, hi, _) = self.input_bounds();
-            self.escape(&z0, if ahead >= T::zero() { lo[0] } else { hi[0] });
-            cost = self.objective();
-            self.warm = Some(self.ubar);
-            (min_distance, max_violation) = self.distances(has_person, standoff);
-        }
+        let (min_distance, max_violation) = self.distances();
         let ox: T = cst(origin.x);
         let oy: T = cst(origin.y);
         let mut inputs = [Twist {

@@ -1,0 +1,298 @@
+//! The globalised SQP: an ℓ1 exact-penalty merit function with a backtracking
+//! (Armijo) line search along the QP step, and a restoration phase that maximises the
+//! least distance to the predicted person when the elastic SQP cannot keep the standoff.
+//!
+//! Both phases use the same convex subproblem ([`super::qp`]); they differ only in its
+//! weights: the tracking phase carries the OCP's cost, the restoration phase only the
+//! input-rate terms (scaled down) and the hinge on a trial keep-out radius.
+
+// Index loops over the fixed horizon read like the equations in docs/nmpc.md.
+#![allow(clippy::needless_range_loop)]
+
+use super::model::{InputVec, cst};
+use super::qp::QpStatus;
+use super::{Nmpc, RealField};
+
+/// Which problem an SQP run minimises.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) enum Phase<T> {
+    /// The OCP: tracking, effort and rate cost plus the ℓ1 penalty on the standoff.
+    Track,
+    /// Restoration: small rate cost plus the ℓ1 penalty for keeping `radius` away.
+    Restore {
+        /// The trial keep-out radius, metres.
+        radius: T,
+    },
+}
+
+/// How an SQP run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum SqpEnd {
+    /// The step (or the QP model's predicted decrease) fell within tolerance.
+    Converged,
+    /// The iteration cap came first.
+    Capped,
+    /// The line search found no decrease along the QP step (an inexact QP): the last
+    /// accepted iterate is kept.
+    Stalled,
+    /// A non-finite value or a failed factorisation.
+    NumericalError,
+}
+
+/// Counters and outcome of one SQP run.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct SqpRun {
+    pub iterations: u32,
+    pub qp_iterations: u32,
+    pub end: SqpEnd,
+}
+
+/// Step fractions tried by the line search: 1, ½, …, 2⁻⁽ᴸ⁻¹⁾.
+const LINE_SEARCH_STEPS: u32 = 8;
+/// Armijo's sufficient-decrease fraction of the QP model's predicted decrease.
+const ARMIJO: f32 = 1e-4;
+/// Scale of the rate weights in the restoration QP (small: distance comes first).
+pub(super) const RESTORE_RATE_SCALE: f32 = 0.05;
+
+impl<T: RealField + Copy, const N: usize> Nmpc<T, N> {
+    /// The merit of the current `zbar`/`dubar`: the phase's cost plus the exact ℓ1
+    /// penalty `M Σ max(0, radius − ‖p_k − o_k‖)` on the nonlinear model.
+    pub(super) fn merit(&self, phase: Phase<T>) -> T {
+        let (base, radius) = match phase {
+            Phase::Track => (self.objective(), self.radius),
+            Phase::Restore { radius } => (self.rate_objective(), radius),
+        };
+        base + self.penalty * self.intrusion(radius)
+    }
+
+    /// `Σ max(0, radius − ‖p_k − o_k‖)` over the plan (0 without a person).
+    pub(super) fn intrusion(&self, radius: T) -> T {
+        let mut s = T::zero();
+        if self.has_person {
+            for k in 0..N {
+                let dx = self.zbar[k][0] - self.person[k][0];
+                let dy = self.zbar[k][1] - self.person[k][1];
+                s += (radius - (dx * dx + dy * dy).sqrt()).max(T::zero());
+            }
+        }
+        s
+    }
+
+    /// The restoration phase's cost: the scaled input-rate terms.
+    fn rate_objective(&self) -> T {
+        let p = &self.params;
+        let half: T = cst(0.5 * RESTORE_RATE_SCALE);
+        let (wdv, wdw): (T, T) = (cst(p.w_dv), cst(p.w_domega));
+        let mut f = T::zero();
+        for d in &self.dubar {
+            f += half * (wdv * d[0] * d[0] + wdw * d[1] * d[1]);
+        }
+        f
+    }
+
+    /// Sets the plan to `ubase + α·udir`, made admissible and rolled out.
+    fn try_step(&mut self, alpha: T) {
+        for k in 0..N {
+            self.ubar[k] = self.ubase[k] + self.udir[k] * alpha;
+        }
+        let a0 = self.a0;
+        let z0 = self.z0;
+        self.make_admissible(&a0);
+        self.rollout(&z0);
+    }
+
+    /// Up to `max_iterations` SQP iterations of `phase` from the current plan, each a QP
+    /// step globalised by a backtracking line search on the merit function.
+    pub(super) fn sqp(&mut self, phase: Phase<T>, max_iterations: u32) -> SqpRun {
+        let mut run = SqpRun {
+            iterations: 0,
+            qp_iterations: 0,
+            end: SqpEnd::Capped,
+        };
+        let tol: T = cst(self.params.sqp_tolerance);
+        let settings = self.params.qp;
+        let mut phi = self.merit(phase);
+        for _ in 0..max_iterations {
+            run.iterations += 1;
+            self.linearize(phase);
+            self.admm.init_split(&self.qp, &self.zbar, &self.dubar);
+            let report = self.admm.solve(&self.qp, &settings);
+            run.qp_iterations += report.iterations;
+            let pred = self.qp.objective(&self.zbar, &self.dubar)
+                - self.qp.objective(&self.admm.z, &self.admm.du);
+            let mut step = T::zero();
+            for k in 0..N {
+                self.ubase[k] = self.ubar[k];
+                let u = InputVec::new(self.admm.z[k][3], self.admm.z[k][4]);
+                self.udir[k] = u - self.ubar[k];
+                step = step.max(self.udir[k].amax());
+            }
+            if report.status == QpStatus::NumericalError || !step.is_finite() || !pred.is_finite() {
+                run.end = SqpEnd::NumericalError;
+                return run;
+            }
+            let solved = report.status == QpStatus::Solved;
+            let flat = pred <= cst::<T>(1e-7) * (T::one() + phi.abs());
+            if solved && (step <= tol || flat) {
+                run.end = SqpEnd::Converged;
+                return run;
+            }
+            match self.line_search(phase, phi, pred.max(T::zero())) {
+                Some((alpha, value)) => {
+                    phi = value;
+                    if solved && alpha * step <= tol {
+                        run.end = SqpEnd::Converged;
+                        return run;
+                    }
+                }
+                None => {
+                    run.end = if flat {
+                        SqpEnd::Converged
+                    } else {
+                        SqpEnd::Stalled
+                    };
+                    return run;
+                }
+            }
+        }
+        run
+    }
+
+    /// Backtracks from the full step until the merit decreases by Armijo's fraction of
+    /// the predicted decrease; returns (α, merit), or `None` with the plan reset to
+    /// `ubase` when no step fraction decreases it.
+    fn line_search(&mut self, phase: Phase<T>, phi0: T, pred: T) -> Option<(T, T)> {
+        let mut alpha = T::one();
+        let half: T = cst(0.5);
+        for _ in 0..LINE_SEARCH_STEPS {
+            self.try_step(alpha);
+            let phi = self.merit(phase);
+            if phi.is_finite() && phi <= phi0 - cst::<T>(ARMIJO) * alpha * pred {
+                return Some((alpha, phi));
+            }
+            alpha *= half;
+        }
+        self.try_step(T::zero());
+        None
+    }
+
+    /// Replaces the plan by the best of a few fixed starting plans (each input ramped at
+    /// the rate limits towards a constant target: hold, stop, reverse, full speed, and
+    /// turning either way while driving, reversing or standing) when one scores better:
+    /// lower merit for the tracking phase, greater least distance for the restoration.
+    /// A cold start's cheap multi-start: rollouts only, no QP.
+    pub(super) fn seed_plan(&mut self, phase: Phase<T>) {
+        let p = self.params;
+        let score = |s: &Self| match phase {
+            Phase::Track => s.merit(phase),
+            Phase::Restore { .. } => -s.min_distance(),
+        };
+        let (lo, hi, rate) = self.input_bounds();
+        let (wm, half): (T, T) = (cst(p.omega_max * 0.8), cst(0.5));
+        let targets = [
+            (T::zero(), T::zero()),
+            (lo[0], T::zero()),
+            (hi[0], T::zero()),
+            (hi[0] * half, wm),
+            (hi[0] * half, -wm),
+            (lo[0], wm),
+            (lo[0], -wm),
+            (T::zero(), hi[1]),
+            (T::zero(), lo[1]),
+        ];
+        self.ubest = self.ubar;
+        let mut best = score(self);
+        let (a0, z0) = (self.a0, self.z0);
+        for (v_goal, w_goal) in targets {
+            let mut prev = a0;
+            for k in 0..N {
+                let v = super::clampt(v_goal, prev[0] - rate[0], prev[0] + rate[0]);
+                let w = super::clampt(w_goal, prev[1] - rate[1], prev[1] + rate[1]);
+                self.ubar[k] = InputVec::new(v, w);
+                prev = self.ubar[k];
+            }
+            self.make_admissible(&a0);
+            self.rollout(&z0);
+            let s = score(self);
+            if s < best {
+                best = s;
+                self.ubest = self.ubar;
+            }
+        }
+        self.ubar = self.ubest;
+        self.make_admissible(&a0);
+        self.rollout(&z0);
+    }
+
+    /// The least distance from the plan to the predicted person (∞ without one).
+    pub(super) fn min_distance(&self) -> T {
+        let mut dmin: T = cst(f32::INFINITY);
+        if self.has_person {
+            for k in 0..N {
+                let dx = self.zbar[k][0] - self.person[k][0];
+                let dy = self.zbar[k][1] - self.person[k][1];
+                dmin = dmin.min((dx * dx + dy * dy).sqrt());
+            }
+        }
+        dmin
+    }
+
+    /// Restoration: searches for the admissible plan of greatest least distance, by
+    /// bisection on a trial radius (the first one `start`) in `[current least
+    /// distance, OCP radius]`, each
+    /// trial an SQP run of the restoration phase from the best plan so far. Leaves the
+    /// best plan in `ubar` and returns (its least distance, QP iterations, SQP
+    /// iterations). Stops early once a plan keeps the OCP radius.
+    pub(super) fn maximise_distance(
+        &mut self,
+        start: T,
+        trials: u32,
+        iterations: u32,
+    ) -> (T, u32, u32) {
+        let tol: T = cst(self.params.qp.eps_standoff);
+        let half: T = cst(0.5);
+        if trials > 1 {
+            self.seed_plan(Phase::Restore { radius: start });
+        }
+        let mut best = self.min_distance();
+        self.ubest = self.ubar;
+        let (mut lo, mut hi) = (best, self.radius);
+        let (mut qp_it, mut sqp_it) = (0, 0);
+        let mut radius = start;
+        for _ in 0..trials {
+            self.admm.reset_multipliers();
+            let run = self.sqp(Phase::Restore { radius }, iterations);
+            qp_it += run.qp_iterations;
+            sqp_it += run.iterations;
+            let d = if run.end == SqpEnd::NumericalError {
+                cst(f32::NEG_INFINITY)
+            } else {
+                self.min_distance()
+            };
+            if d > best {
+                best = d;
+                self.ubest = self.ubar;
+            }
+            if best >= self.radius - tol {
+                break;
+            }
+            if d >= radius - tol {
+                lo = radius;
+            } else {
+                hi = radius;
+            }
+            lo = lo.max(best);
+            radius = (lo + hi) * half;
+            self.ubar = self.ubest;
+            let (a0, z0) = (self.a0, self.z0);
+            self.make_admissible(&a0);
+            self.rollout(&z0);
+        }
+        self.ubar = self.ubest;
+        let (a0, z0) = (self.a0, self.z0);
+        self.make_admissible(&a0);
+        self.rollout(&z0);
+        self.admm.reset_multipliers();
+        (best, qp_it, sqp_it)
+    }
+}
