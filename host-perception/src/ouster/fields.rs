@@ -27,6 +27,9 @@ pub enum Field {
     Flags,
     /// Second return flags (u8, dual profile).
     Flags2,
+    /// The RNG19 profiles' last pixel byte (u8), which firmware 3.x fills and ouster-sdk
+    /// calls WINDOW.
+    Window,
 }
 
 impl Field {
@@ -42,6 +45,7 @@ impl Field {
             Self::NearIr => "NEAR_IR",
             Self::Flags => "FLAGS",
             Self::Flags2 => "FLAGS2",
+            Self::Window => "WINDOW",
         }
     }
 
@@ -49,9 +53,8 @@ impl Field {
     pub fn of(profile: Profile) -> &'static [Field] {
         use Field::*;
         match profile {
-            Profile::Legacy | Profile::Rng19Rfl8Sig16Nir16 => {
-                &[Range, Reflectivity, Signal, NearIr, Flags]
-            }
+            Profile::Legacy => &[Range, Reflectivity, Signal, NearIr, Flags],
+            Profile::Rng19Rfl8Sig16Nir16 => &[Range, Reflectivity, Signal, NearIr, Flags, Window],
             Profile::Rng19Rfl8Sig16Nir16Dual => &[
                 Range,
                 Range2,
@@ -62,6 +65,7 @@ impl Field {
                 NearIr,
                 Flags,
                 Flags2,
+                Window,
             ],
             Profile::Rng15Rfl8Nir8 => &[Range, Reflectivity, NearIr, Flags],
         }
@@ -104,6 +108,8 @@ pub struct Frame {
     pub flags: Vec<u8>,
     /// Second return flags (empty unless dual).
     pub flags2: Vec<u8>,
+    /// The WINDOW byte (empty unless an RNG19 profile).
+    pub window: Vec<u8>,
 }
 
 impl Frame {
@@ -130,6 +136,7 @@ impl Frame {
             near_ir: vec![0; n],
             flags: vec![0; n],
             flags2: vec![0; sized(Field::Flags2)],
+            window: vec![0; sized(Field::Window)],
         }
     }
 
@@ -149,6 +156,7 @@ impl Frame {
             Field::NearIr => le(&self.near_ir, u16::to_le_bytes),
             Field::Flags => self.flags.clone(),
             Field::Flags2 => self.flags2.clone(),
+            Field::Window => self.window.clone(),
         }
     }
 
@@ -179,6 +187,7 @@ impl FrameSink for Frame {
         clear(&mut self.near_ir);
         clear(&mut self.flags);
         clear(&mut self.flags2);
+        clear(&mut self.window);
     }
 
     fn column(&mut self, col: &Column<'_>) {
@@ -191,6 +200,7 @@ impl FrameSink for Frame {
         self.status[v] = col.raw_status;
         let dual = !self.range2.is_empty();
         let has_signal = !self.signal.is_empty();
+        let has_window = !self.window.is_empty();
         for u in 0..self.height {
             let p = col.pixel(u);
             let i = u * self.width + v;
@@ -200,6 +210,9 @@ impl FrameSink for Frame {
             self.flags[i] = p.flags;
             if has_signal {
                 self.signal[i] = p.signal;
+            }
+            if has_window {
+                self.window[i] = p.window;
             }
             if dual {
                 self.range2[i] = p.range2;

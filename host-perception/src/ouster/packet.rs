@@ -347,6 +347,8 @@ pub struct Pixel {
     pub flags: u8,
     /// Return flags of the second return.
     pub flags2: u8,
+    /// The RNG19 profiles' last pixel byte (ouster-sdk's WINDOW).
+    pub window: u8,
 }
 
 impl Column<'_> {
@@ -393,6 +395,7 @@ impl Column<'_> {
                 reflectivity: byte(p, 4),
                 signal: le_u16(p, 6),
                 near_ir: le_u16(p, 8),
+                window: byte(p, 11),
                 ..Pixel::default()
             },
             Profile::Rng19Rfl8Sig16Nir16Dual => Pixel {
@@ -405,6 +408,7 @@ impl Column<'_> {
                 signal: le_u16(p, 8),
                 signal2: le_u16(p, 10),
                 near_ir: le_u16(p, 12),
+                window: byte(p, 15),
             },
             Profile::Rng15Rfl8Nir8 => Pixel {
                 range: u32::from(le_u16(p, 0) & 0x7fff) << 3,
