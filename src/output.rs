@@ -28,7 +28,6 @@ pub enum Exit {
     Damaged = 3,
     /// Stopped by SIGINT; the output was finished and is valid, but covers only the
     /// part of the input read before.
-    #[allow(dead_code)] // SIGINT handling in `replay` lands next.
     Interrupted = 130,
     /// Standard output's reader went away (128 + SIGPIPE, what a shell shows for a
     /// tool killed by the signal).
@@ -63,7 +62,6 @@ pub fn usage(message: impl Into<String>) -> anyhow::Error {
 }
 
 /// Stopped by SIGINT, output finished (exit 130).
-#[allow(dead_code)] // SIGINT handling in `replay` lands next.
 pub fn interrupted(message: impl Into<String>) -> anyhow::Error {
     status(Exit::Interrupted, message)
 }

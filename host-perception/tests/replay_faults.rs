@@ -75,15 +75,29 @@ fn truncated_log_replays_what_is_readable_and_says_where_it_stopped() {
 }
 
 #[test]
-fn corrupt_chunk_stops_cleanly_with_a_valid_output() {
+fn corrupt_chunk_is_skipped_and_the_chunks_after_it_replay() {
     let mut bad = fixture();
     let n = bad.len();
     for b in &mut bad[n / 2..n / 2 + 64] {
         *b ^= 0x5A;
     }
+    let (all, _) = replay(&fixture());
     let (s, out) = replay(&bad);
-    assert!(s.stopped.is_some() || s.fault_count > 0, "{s}");
-    assert!(s.cycles > 0);
+    assert!(all.is_clean(), "{all}");
+    assert!(!s.is_clean(), "{s}");
+    assert_eq!(s.damage_count, 1, "{s}");
+    let d = &s.damage[0];
+    assert!(
+        d.byte_offset < n as u64 / 2 && d.error.contains("chunk"),
+        "{d:?}"
+    );
+    // One chunk (one scan's worth) lost, the chunks after it replayed.
+    assert!(
+        s.cycles + 2 >= all.cycles && s.cycles < all.cycles,
+        "{} of {}",
+        s.cycles,
+        all.cycles
+    );
     valid_topics(&out);
     // In uncompressed chunks a flipped byte decodes fine; the chunk CRC catches it and
     // no message of the damaged chunk reaches the node.
@@ -101,16 +115,18 @@ fn corrupt_chunk_stops_cleanly_with_a_valid_output() {
     let mid = plain.len() / 2;
     plain[mid] ^= 0x01;
     let (s, out) = replay(&plain);
-    let stop = s
-        .stopped
-        .clone()
-        .expect("a CRC mismatch must stop the replay");
-    assert!(stop.error.contains("CRC"), "{stop:?}");
-    assert!(s.cycles > 0 && s.fault_count == 0, "{s}");
+    assert_eq!(s.damage_count, 1, "{s}");
+    assert!(s.damage[0].error.contains("CRC"), "{:?}", s.damage);
+    assert!(s.cycles + 2 >= all.cycles && s.fault_count == 0, "{s}");
     valid_topics(&out);
     // Not an MCAP at all: nothing to replay, still a valid (empty) output.
     let (s, out) = replay(b"this is not an mcap file");
-    assert!(s.stopped.is_some());
+    assert!(
+        s.stopped
+            .as_ref()
+            .is_some_and(|e| e.error.contains("not an MCAP")),
+        "{s}"
+    );
     assert_eq!(s.cycles, 0);
     valid_topics(&out);
 }

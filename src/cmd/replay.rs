@@ -103,9 +103,30 @@ pub fn run(args: Args, cfg: &RobotConfig) -> Result<()> {
     if let Some(t) = args.odom_topic {
         rc.odom_topic = t;
     }
+    // Output = input is refused before anything is opened.
+    subtrack_perception::outfile::check_target(&args.out, &[&args.input])?;
+    // Ctrl-C stops reading and finishes the output (a valid MCAP); a second one kills.
+    let flag = rc.interrupt.0.clone();
+    signal_hook::flag::register_conditional_default(signal_hook::consts::SIGINT, flag.clone())
+        .and_then(|_| signal_hook::flag::register(signal_hook::consts::SIGINT, flag))
+        .context("installing the SIGINT handler")?;
     let summary = replay_file(&args.input, &args.out, &rc, cfg.nmpc_params())
         .with_context(|| format!("replaying {}", args.input.display()))?;
     err!("{summary}");
     errln!("wrote {}", args.out.display());
+    if summary.interrupted {
+        return Err(crate::output::interrupted(format!(
+            "{} covers {} of the log only",
+            args.out.display(),
+            args.input.display()
+        )));
+    }
+    if !summary.is_clean() {
+        return Err(crate::output::damaged(format!(
+            "{}: {}",
+            args.input.display(),
+            summary.problems().join("; ")
+        )));
+    }
     Ok(())
 }

@@ -4,7 +4,8 @@
 use super::{ReplayError, Stop};
 use crate::lidar::{LidarDetector, LidarParams};
 use crate::ros::{PointCloud2, schemas};
-use std::io::{Read, Write};
+use std::collections::BTreeMap;
+use std::io::{Read, Seek, Write};
 
 /// One scan's line of output.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
@@ -47,13 +48,29 @@ pub struct DetectSummary {
     pub faults: Vec<(u64, String)>,
     /// Where reading stopped, when the file is damaged.
     pub stopped: Option<Stop>,
+    /// Damaged parts of the file that were skipped (first 64).
+    pub damage: Vec<super::log::Damage>,
+    /// How many damaged parts were skipped.
+    pub damage_count: u64,
+    /// Every topic of the log with its schema name.
+    pub topics: BTreeMap<String, String>,
+    /// Messages on the topic.
+    pub on_topic: u64,
+}
+
+impl DetectSummary {
+    /// True when the file was read whole and every scan of the topic was usable.
+    pub fn is_clean(&self) -> bool {
+        self.stopped.is_none() && self.damage_count == 0 && self.faults.is_empty()
+    }
 }
 
 /// Runs the LiDAR detector on every `PointCloud2` of `topic` in the MCAP `input`,
 /// writing one JSON line per scan to `out`. `clusters_hint` is `n` for K-means
 /// (`m = n + 1`); radius clustering ignores it.
-pub fn detect_lidar<R: Read, W: Write>(
+pub fn detect_lidar<R: Read + Seek, W: Write>(
     input: R,
+    input_len: u64,
     topic: &str,
     params: &LidarParams,
     clusters_hint: usize,
@@ -65,29 +82,28 @@ pub fn detect_lidar<R: Read, W: Write>(
         path: "output".into(),
         source,
     };
-    let count = std::rc::Rc::new(std::cell::Cell::new(0u64));
-    let source = super::Counting {
-        inner: input,
-        n: std::rc::Rc::clone(&count),
-    };
-    for (index, item) in (0u64..).zip(mcap::io::MessageReader::new_with_options(
+    let mut reader = super::log::LogReader::new(input, input_len);
+    let mut index = 0u64;
+    while let Some(msg) = reader.next_message().map_err(|source| ReplayError::Io {
+        path: "input".into(),
         source,
-        super::read_options(),
-    )) {
-        let msg = match item {
-            Ok(m) => m,
-            Err(e) => {
-                summary.stopped = Some(Stop {
-                    byte_offset: count.get(),
-                    messages: index,
-                    error: e.to_string(),
-                });
-                break;
-            }
-        };
+    })? {
+        index += 1;
+        let index = index - 1;
+        summary
+            .topics
+            .entry(msg.channel.topic.clone())
+            .or_insert_with(|| {
+                msg.channel
+                    .schema
+                    .as_ref()
+                    .map(|s| s.name.clone())
+                    .unwrap_or_default()
+            });
         if msg.channel.topic != topic {
             continue;
         }
+        summary.on_topic += 1;
         if msg
             .channel
             .schema
@@ -146,5 +162,8 @@ pub fn detect_lidar<R: Read, W: Write>(
             }
         }
     }
+    summary.stopped = reader.stopped.take();
+    summary.damage = std::mem::take(&mut reader.damage);
+    summary.damage_count = reader.damage_count;
     Ok(summary)
 }

@@ -10,6 +10,7 @@
 
 mod detect;
 pub mod foxglove;
+pub mod log;
 mod output;
 pub mod synth;
 pub mod writer;
@@ -21,10 +22,10 @@ use crate::fusion::{
     Controller, CycleOutput, EventSource, FusionError, FusionNode, FusionParams, Input,
 };
 use crate::ros::{EventPacket, Odometry, PointCloud2, PoseStamped, schemas};
-use std::cell::Cell;
 use std::collections::BTreeMap;
 use std::io::{IsTerminal, Read, Seek, Write};
-use std::rc::Rc;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 use subtrack_core::{Pose2, TimeUs};
 use thiserror::Error;
@@ -50,6 +51,25 @@ pub struct ReplayConfig {
     pub fusion: FusionParams,
     /// The event detector's parameters.
     pub events: crate::fusion::EventParams,
+    /// Set (by a SIGINT handler, say) to stop reading; the output is finished as usual.
+    pub interrupt: Interrupt,
+}
+
+/// A flag that stops a replay between two messages; clones share it.
+#[derive(Debug, Clone, Default)]
+pub struct Interrupt(pub Arc<AtomicBool>);
+
+impl Interrupt {
+    /// Whether the flag is set.
+    pub fn is_set(&self) -> bool {
+        self.0.load(Ordering::Relaxed)
+    }
+}
+
+impl PartialEq for Interrupt {
+    fn eq(&self, other: &Self) -> bool {
+        Arc::ptr_eq(&self.0, &other.0)
+    }
 }
 
 impl Default for ReplayConfig {
@@ -64,6 +84,7 @@ impl Default for ReplayConfig {
             progress: true,
             fusion: FusionParams::default(),
             events: crate::fusion::EventParams::default(),
+            interrupt: Interrupt::default(),
         }
     }
 }
@@ -77,6 +98,9 @@ pub enum ReplayError {
     /// The node's parameters are invalid.
     #[error(transparent)]
     Fusion(#[from] FusionError),
+    /// The output is one of the inputs, or could not be created or finished.
+    #[error(transparent)]
+    Output(#[from] crate::outfile::OutFileError),
     /// The input could not be opened or read.
     #[error("reading {path}: {source}")]
     Io {
@@ -141,6 +165,16 @@ pub struct Summary {
     pub fault_count: u64,
     /// Set when reading stopped before the end of the file.
     pub stopped: Option<Stop>,
+    /// Damaged parts of the file that were skipped (first 64 kept).
+    pub damage: Vec<log::Damage>,
+    /// How many damaged parts were skipped.
+    pub damage_count: u64,
+    /// Messages found out of log-time order and put back in order.
+    pub reordered: u64,
+    /// Messages dropped because they came too far out of order to be put back.
+    pub late: u64,
+    /// The replay was interrupted before the end of the log.
+    pub interrupted: bool,
     /// Fusion cycles run.
     pub cycles: u64,
     /// Event windows detected.
@@ -162,6 +196,50 @@ pub struct Summary {
 }
 
 impl Summary {
+    /// True when the log was read whole and every configured message was usable: no
+    /// damage, no cut, no unusable message, no missing topic, no interruption.
+    pub fn is_clean(&self) -> bool {
+        self.stopped.is_none()
+            && self.damage_count == 0
+            && self.fault_count == 0
+            && self.late == 0
+            && self.missing_topics.is_empty()
+            && !self.interrupted
+    }
+
+    /// What made the replay unclean, one phrase per kind (empty when clean).
+    pub fn problems(&self) -> Vec<String> {
+        let mut v = Vec::new();
+        if let Some(s) = &self.stopped {
+            v.push(format!(
+                "reading stopped at byte {}: {}",
+                s.byte_offset, s.error
+            ));
+        }
+        if self.damage_count > 0 {
+            v.push(format!("{} damaged part(s) skipped", self.damage_count));
+        }
+        if self.fault_count > 0 {
+            v.push(format!("{} unusable message(s)", self.fault_count));
+        }
+        if self.late > 0 {
+            v.push(format!(
+                "{} message(s) too far out of order, dropped",
+                self.late
+            ));
+        }
+        if !self.missing_topics.is_empty() {
+            v.push(format!(
+                "missing topic(s) {}",
+                self.missing_topics.join(", ")
+            ));
+        }
+        if self.interrupted {
+            v.push("interrupted".into());
+        }
+        v
+    }
+
     /// Log duration divided by replay wall time (how many times faster than real time).
     pub fn real_time_factor(&self) -> f64 {
         match self.log_span_us {
@@ -193,6 +271,29 @@ impl std::fmt::Display for Summary {
                 "reading STOPPED after {} messages, {} bytes into the file: {}",
                 s.messages, s.byte_offset, s.error
             )?;
+        }
+        if self.damage_count > 0 {
+            writeln!(f, "DAMAGED parts skipped: {}", self.damage_count)?;
+            for d in &self.damage {
+                writeln!(f, "  byte {}: {}", d.byte_offset, d.error)?;
+            }
+        }
+        if self.reordered > 0 {
+            writeln!(
+                f,
+                "messages out of log-time order: {} (replayed in log-time order)",
+                self.reordered
+            )?;
+        }
+        if self.late > 0 {
+            writeln!(
+                f,
+                "messages DROPPED, too far out of order to put back: {}",
+                self.late
+            )?;
+        }
+        if self.interrupted {
+            writeln!(f, "INTERRUPTED: the replay covers the log up to here")?;
         }
         if self.fault_count > 0 {
             writeln!(f, "unusable messages: {}", self.fault_count)?;
@@ -239,25 +340,6 @@ impl std::fmt::Display for Summary {
             )?;
         }
         Ok(())
-    }
-}
-
-/// How logs are read: chunk CRCs (when the writer computed them) checked before use.
-pub(crate) fn read_options() -> mcap::sans_io::LinearReaderOptions {
-    mcap::sans_io::LinearReaderOptions::default().with_prevalidate_chunk_crcs(true)
-}
-
-/// A reader that counts the bytes it hands out.
-pub(crate) struct Counting<R> {
-    pub(crate) inner: R,
-    pub(crate) n: Rc<Cell<u64>>,
-}
-
-impl<R: Read> Read for Counting<R> {
-    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
-        let k = self.inner.read(buf)?;
-        self.n.set(self.n.get() + k as u64);
-        Ok(k)
     }
 }
 
@@ -320,9 +402,11 @@ fn stamp_us(header: &crate::ros::Header, log_time_ns: u64) -> TimeUs {
     if s == 0 { log_time_ns / 1_000 } else { s }
 }
 
-/// Replays `input` (any reader over an MCAP file of `input_len` bytes, for the progress
-/// bar) through a node made of `events` and `controller`, writing to `out`.
-pub fn replay_with<R: Read, W: Write + Seek, E: EventSource, C: Controller>(
+/// Replays `input` (any reader over an MCAP file of `input_len` bytes) through a node
+/// made of `events` and `controller`, writing to `out`. Messages are read with the
+/// bounded reader of [`log`]: damaged chunks are skipped and reported, the rest is
+/// replayed in log-time order.
+pub fn replay_with<R: Read + Seek, W: Write + Seek, E: EventSource, C: Controller>(
     input: R,
     input_len: u64,
     out: W,
@@ -331,53 +415,122 @@ pub fn replay_with<R: Read, W: Write + Seek, E: EventSource, C: Controller>(
     controller: C,
 ) -> Result<(Summary, W), ReplayError> {
     let started = Instant::now();
-    let mut node = FusionNode::new(config.fusion.clone(), events, controller)?;
-    let mut writer = McapLogWriter::new(out, "")?;
-    let mut out_writer = output::OutputWriter::new(config);
-    let mut summary = Summary::default();
-    let count = Rc::new(Cell::new(0u64));
-    let source = Counting {
-        inner: input,
-        n: Rc::clone(&count),
+    let mut run = Run {
+        node: FusionNode::new(config.fusion.clone(), events, controller)?,
+        writer: McapLogWriter::new(out, "")?,
+        out_writer: output::OutputWriter::new(config),
+        summary: Summary::default(),
+        cycles: Vec::new(),
+        config,
     };
-    // Chunk CRCs are checked before any message of a chunk is used, so a corrupt chunk
-    // stops the replay instead of feeding damaged bytes to the decoders; a truncated file
-    // is read up to its last complete record and the rest reported.
-    let reader = mcap::io::MessageReader::new_with_options(source, read_options());
+    let mut reader = log::LogReader::new(input, input_len);
     let mut progress = Progress::new(config.progress, input_len);
-    let mut cycles: Vec<CycleOutput> = Vec::new();
     let mut index = 0u64;
-    let fault = |summary: &mut Summary, topic: &str, index: u64, error: String| {
-        summary.fault_count += 1;
-        if summary.faults.len() < 32 {
-            summary.faults.push(MessageFault {
+    loop {
+        if config.interrupt.is_set() {
+            run.summary.interrupted = true;
+            break;
+        }
+        let t_read = Instant::now();
+        let item = reader.next_message().map_err(|source| ReplayError::Io {
+            path: "input".into(),
+            source,
+        });
+        run.summary.times.read += t_read.elapsed();
+        let Some(msg) = item? else { break };
+        progress.update(reader.position(), index + 1);
+        run.message(index, &msg)?;
+        index += 1;
+    }
+    let tf = Instant::now();
+    if let Err(e) = run.node.finish(&mut run.cycles) {
+        run.fault("(end of log)", index, e.to_string());
+    }
+    run.summary.times.fusion += tf.elapsed();
+    let tw = Instant::now();
+    run.drain()?;
+    let Run {
+        node,
+        writer,
+        mut summary,
+        ..
+    } = run;
+    let out = writer.finish()?;
+    summary.times.write += tw.elapsed();
+    progress.done();
+    summary.stopped = reader.stopped.take();
+    summary.damage = std::mem::take(&mut reader.damage);
+    summary.damage_count = reader.damage_count;
+    summary.reordered = reader.reordered;
+    summary.late = reader.late;
+    topic_lists(&mut summary, config);
+    summary.times.node = node.times();
+    let ns = node.stats();
+    summary.cycles = ns.cycles;
+    summary.event_windows = ns.windows;
+    summary.fused = ns.fused;
+    summary.wall = started.elapsed();
+    Ok((summary, out))
+}
+
+/// Fills the ignored and missing topic lists.
+fn topic_lists(summary: &mut Summary, config: &ReplayConfig) {
+    let configured = [
+        &config.events_topic,
+        &config.cloud_topic,
+        &config.odom_topic,
+    ];
+    for t in summary.messages.keys() {
+        if !configured.iter().any(|c| c.as_str() == t) {
+            summary.ignored_topics.push(t.clone());
+        }
+    }
+    for t in configured {
+        if !summary.messages.contains_key(t.as_str()) {
+            summary.missing_topics.push(t.clone());
+        }
+    }
+}
+
+/// One replay in progress: the node, the output and the summary.
+struct Run<'a, W: Write + Seek, E: EventSource, C: Controller> {
+    node: FusionNode<E, C>,
+    writer: McapLogWriter<W>,
+    out_writer: output::OutputWriter,
+    summary: Summary,
+    cycles: Vec<CycleOutput>,
+    config: &'a ReplayConfig,
+}
+
+impl<W: Write + Seek, E: EventSource, C: Controller> Run<'_, W, E, C> {
+    fn fault(&mut self, topic: &str, index: u64, error: String) {
+        self.summary.fault_count += 1;
+        if self.summary.faults.len() < 32 {
+            self.summary.faults.push(MessageFault {
                 topic: topic.to_owned(),
                 index,
                 error,
             });
         }
-    };
-    let mut t_read = Instant::now();
-    for item in reader {
-        summary.times.read += t_read.elapsed();
-        let msg = match item {
-            Ok(m) => m,
-            Err(e) => {
-                summary.stopped = Some(Stop {
-                    byte_offset: count.get(),
-                    messages: index,
-                    error: e.to_string(),
-                });
-                break;
-            }
-        };
-        let i = index;
-        index += 1;
-        progress.update(count.get(), index);
+    }
+
+    fn drain(&mut self) -> Result<(), ReplayError> {
+        let tw = Instant::now();
+        for c in self.cycles.drain(..) {
+            self.out_writer
+                .write(&mut self.writer, &c, &mut self.summary)?;
+        }
+        self.summary.times.write += tw.elapsed();
+        Ok(())
+    }
+
+    /// Counts, decodes and feeds one message; what cannot be used is a fault.
+    fn message(&mut self, i: u64, msg: &log::LogMessage) -> Result<(), ReplayError> {
+        let config = self.config;
         let topic = msg.channel.topic.as_str();
-        *summary.messages.entry(topic.to_owned()).or_default() += 1;
+        *self.summary.messages.entry(topic.to_owned()).or_default() += 1;
         let t_log = msg.log_time / 1_000;
-        summary.log_span_us = Some(match summary.log_span_us {
+        self.summary.log_span_us = Some(match self.summary.log_span_us {
             None => (t_log, t_log),
             Some((a, b)) => (a.min(t_log), b.max(t_log)),
         });
@@ -387,140 +540,96 @@ pub fn replay_with<R: Read, W: Write + Seek, E: EventSource, C: Controller>(
             &config.odom_topic,
         ];
         if !configured.iter().any(|t| t.as_str() == topic) {
-            t_read = Instant::now();
-            continue;
+            return Ok(());
         }
+        if msg.channel.message_encoding != "cdr" {
+            let e = format!(
+                "message encoding `{}` is not cdr",
+                msg.channel.message_encoding
+            );
+            self.fault(topic, i, e);
+            return Ok(());
+        }
+        if config.copy_inputs
+            && let Some(s) = msg.channel.schema.as_ref()
+        {
+            let tw = Instant::now();
+            self.writer.write_raw(
+                topic,
+                &s.name,
+                &s.encoding,
+                &s.data,
+                "cdr",
+                msg.log_time,
+                &msg.data,
+            )?;
+            self.summary.times.write += tw.elapsed();
+        }
+        if let Err(e) = self.push(topic, msg) {
+            self.fault(topic, i, e);
+        }
+        self.drain()
+    }
+
+    /// Decodes a message of a configured topic and pushes it into the node.
+    fn push(&mut self, topic: &str, msg: &log::LogMessage) -> Result<(), String> {
+        let config = self.config;
         let schema = msg
             .channel
             .schema
             .as_ref()
             .map(|s| s.name.as_str())
             .unwrap_or("");
-        if msg.channel.message_encoding != "cdr" {
-            let e = format!(
-                "message encoding `{}` is not cdr",
-                msg.channel.message_encoding
-            );
-            fault(&mut summary, topic, i, e);
-            t_read = Instant::now();
-            continue;
-        }
-        if config.copy_inputs {
-            let tw = Instant::now();
-            if let Some(s) = msg.channel.schema.as_ref() {
-                writer.write_raw(
-                    topic,
-                    &s.name,
-                    &s.encoding,
-                    &s.data,
-                    "cdr",
-                    msg.log_time,
-                    &msg.data,
-                )?;
-            }
-            summary.times.write += tw.elapsed();
-        }
         let data: &[u8] = &msg.data;
         let td = Instant::now();
-        let pushed = if topic == config.events_topic && schema == schemas::EVENT_PACKET {
-            match EventPacket::decode(data) {
-                Ok(p) => {
-                    summary.times.decode += td.elapsed();
-                    let tf = Instant::now();
-                    let r = node.push(
-                        Input::Events(stamp_us(&p.header, msg.log_time), &p),
-                        &mut cycles,
-                    );
-                    summary.times.fusion += tf.elapsed();
-                    r.map_err(|e| e.to_string())
-                }
-                Err(e) => Err(format!("EventPacket: {e}")),
-            }
+        let input_err = |e: FusionError| e.to_string();
+        if topic == config.events_topic && schema == schemas::EVENT_PACKET {
+            let p = EventPacket::decode(data).map_err(|e| format!("EventPacket: {e}"))?;
+            self.summary.times.decode += td.elapsed();
+            let tf = Instant::now();
+            let r = self.node.push(
+                Input::Events(stamp_us(&p.header, msg.log_time), &p),
+                &mut self.cycles,
+            );
+            self.summary.times.fusion += tf.elapsed();
+            r.map_err(input_err)
         } else if topic == config.cloud_topic && schema == schemas::POINT_CLOUD2 {
-            match PointCloud2::decode(data) {
-                Ok(c) => {
-                    summary.times.decode += td.elapsed();
-                    let tf = Instant::now();
-                    let r = node.push(
-                        Input::Cloud(stamp_us(&c.header, msg.log_time), &c),
-                        &mut cycles,
-                    );
-                    summary.times.fusion += tf.elapsed();
-                    r.map_err(|e| e.to_string())
-                }
-                Err(e) => Err(format!("PointCloud2: {e}")),
-            }
+            let c = PointCloud2::decode(data).map_err(|e| format!("PointCloud2: {e}"))?;
+            self.summary.times.decode += td.elapsed();
+            let tf = Instant::now();
+            let r = self.node.push(
+                Input::Cloud(stamp_us(&c.header, msg.log_time), &c),
+                &mut self.cycles,
+            );
+            self.summary.times.fusion += tf.elapsed();
+            r.map_err(input_err)
         } else if topic == config.odom_topic
             && (schema == schemas::ODOMETRY || schema == schemas::POSE_STAMPED)
         {
-            let decoded = if schema == schemas::ODOMETRY {
-                Odometry::decode(data).map(|o| (stamp_us(&o.header, msg.log_time), planar(&o.pose)))
+            let (t, pose) = if schema == schemas::ODOMETRY {
+                Odometry::decode(data).map(|o| (stamp_us(&o.header, msg.log_time), o.pose))
             } else {
-                PoseStamped::decode(data)
-                    .map(|o| (stamp_us(&o.header, msg.log_time), planar(&o.pose)))
-            };
-            summary.times.decode += td.elapsed();
-            match decoded {
-                Ok((t, pose)) => node
-                    .push(Input::Pose(t, pose), &mut cycles)
-                    .map_err(|e| e.to_string()),
-                Err(e) => Err(format!("{schema}: {e}")),
+                PoseStamped::decode(data).map(|o| (stamp_us(&o.header, msg.log_time), o.pose))
             }
+            .map_err(|e| format!("{schema}: {e}"))?;
+            self.summary.times.decode += td.elapsed();
+            let p = planar(&pose);
+            // A NaN or infinite pose would put the robot anywhere: never fed.
+            if !(p.x.is_finite() && p.y.is_finite() && p.yaw.is_finite()) {
+                return Err(format!(
+                    "{schema}: pose is not finite (position {:?}, orientation {:?})",
+                    pose.position, pose.orientation
+                ));
+            }
+            self.node
+                .push(Input::Pose(t, p), &mut self.cycles)
+                .map_err(input_err)
         } else {
             Err(format!(
                 "schema `{schema}` is not what this topic should carry"
             ))
-        };
-        if let Err(e) = pushed {
-            fault(&mut summary, topic, i, e);
-        }
-        let tw = Instant::now();
-        for c in cycles.drain(..) {
-            out_writer.write(&mut writer, &c, &mut summary)?;
-        }
-        summary.times.write += tw.elapsed();
-        t_read = Instant::now();
-    }
-    let tf = Instant::now();
-    if let Err(e) = node.finish(&mut cycles) {
-        fault(&mut summary, "(end of log)", index, e.to_string());
-    }
-    summary.times.fusion += tf.elapsed();
-    let tw = Instant::now();
-    for c in cycles.drain(..) {
-        out_writer.write(&mut writer, &c, &mut summary)?;
-    }
-    let out = writer.finish()?;
-    summary.times.write += tw.elapsed();
-    progress.done();
-    for t in summary.messages.keys() {
-        if ![
-            &config.events_topic,
-            &config.cloud_topic,
-            &config.odom_topic,
-        ]
-        .iter()
-        .any(|c| c.as_str() == t)
-        {
-            summary.ignored_topics.push(t.clone());
         }
     }
-    for t in [
-        &config.events_topic,
-        &config.cloud_topic,
-        &config.odom_topic,
-    ] {
-        if !summary.messages.contains_key(t.as_str()) {
-            summary.missing_topics.push(t.clone());
-        }
-    }
-    summary.times.node = node.times();
-    let ns = node.stats();
-    summary.cycles = ns.cycles;
-    summary.event_windows = ns.windows;
-    summary.fused = ns.fused;
-    summary.wall = started.elapsed();
-    Ok((summary, out))
 }
 
 /// Replays the file at `input` into a new file at `output` with `events` and `controller`.
@@ -535,17 +644,27 @@ pub fn replay_file_with<E: EventSource, C: Controller>(
         let path = path.display().to_string();
         move |source| ReplayError::Io { path, source }
     };
+    // Output = input is refused before anything is opened for writing.
+    crate::outfile::check_target(output, &[input])?;
     let f = std::fs::File::open(input).map_err(io(input))?;
-    let len = f.metadata().map(|m| m.len()).unwrap_or(0);
-    let o = std::fs::File::create(output).map_err(io(output))?;
-    let (summary, _) = replay_with(
+    let meta = f.metadata().map_err(io(input))?;
+    if meta.is_dir() {
+        return Err(io(input)(std::io::Error::other(
+            "it is a folder, not an MCAP file",
+        )));
+    }
+    let o = crate::outfile::OutputFile::create(output, &[input])?;
+    let (summary, w) = replay_with(
         std::io::BufReader::new(f),
-        len,
+        meta.len(),
         std::io::BufWriter::new(o),
         config,
         events,
         controller,
     )?;
+    // The MCAP is complete (footer, summary, indexes): it replaces the target.
+    let o = w.into_inner().map_err(|e| io(output)(e.into_error()))?;
+    o.commit()?;
     Ok(summary)
 }
 
