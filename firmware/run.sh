@@ -16,14 +16,23 @@ mkdir -p "$out"
 # toolchain does not fetch it by itself.
 rustup target add thumbv7em-none-eabihf >/dev/null 2>&1 || rustup target add thumbv7em-none-eabihf
 
+# flip-link: the image's linker wrapper that puts the stack below the statics (the stack
+# guard); from crates.io, pinned.
+if ! command -v flip-link >/dev/null; then
+  echo "installing flip-link"
+  cargo install --quiet --locked flip-link@0.1.12
+fi
+
 if ! command -v qemu-system-arm >/dev/null; then
   echo "installing qemu-system-arm"
   (apt-get update -qq && apt-get install -y -qq qemu-system-arm) >/dev/null
 fi
 
-(cd firmware/image && cargo fmt --check && cargo clippy -q --release -- -D warnings)
+# The image keeps its own target folder (its ELF path is read below), whatever
+# CARGO_TARGET_DIR says.
+(cd firmware/image && export CARGO_TARGET_DIR=target && cargo fmt --check && cargo clippy -q --release -- -D warnings)
 cargo run -q --release -p subtrack-fixture --bin fixture-tool -- replay firmware/fixture/data/follow.fixture > "$out/host.txt"
-(cd firmware/image && cargo build -q --release && timeout 600 cargo run -q --release) > "$out/firmware.txt"
+(cd firmware/image && export CARGO_TARGET_DIR=target && cargo build -q --release && timeout 600 cargo run -q --release) > "$out/firmware.txt"
 elf=firmware/image/target/thumbv7em-none-eabihf/release/subtrack-firmware
 
 grep '^#' "$out/firmware.txt"
@@ -51,3 +60,11 @@ if [ "$flash" -gt "$FLASH_BUDGET_BYTES" ]; then
   echo "FAIL: flash (.text + .rodata + .data) exceeds the budget"
   exit 1
 fi
+
+# The stack guard: an image that recurses without bound must stop the core (QEMU reports
+# the lock-up and exits non-zero) instead of running on over the statics.
+probe=$( (cd firmware/image && export CARGO_TARGET_DIR=target && timeout 120 cargo run -q --release --features overflow-probe) 2>&1 || true)
+if ! grep -q 'overflow-probe: recursing' <<<"$probe" || grep -q '^# ok' <<<"$probe" || ! grep -qi 'lockup' <<<"$probe"; then
+  echo "FAIL: a stack overflow did not stop the core:"; tail -5 <<<"$probe"; exit 1
+fi
+echo "stack guard: an overflow stops the core ($(grep -i -m1 lockup <<<"$probe"))"

@@ -3,7 +3,8 @@
 
 /// Instructions for one whole cycle (pairing, track, reference, one NMPC solve, MAVLink
 /// packing and signing): the goal of ≤ 1 M per solve, under 2 ms at 480 MHz on a
-/// PX4-class STM32H7. Measured worst case: 919,480 (docs/benchmarks.md).
+/// PX4-class STM32H7. Each run prints its measured median and worst case
+/// (`# cycle_instructions`); docs/benchmarks.md records them.
 pub const CYCLE_INSTRUCTIONS: u32 = 1_000_000;
 
 /// Instructions for one pairing of the fixture's centroids.

@@ -18,13 +18,21 @@ use subtrack_fixture::{Runner, follow_params, steps, write_line};
 static FIXTURE: &[u8] = include_bytes!("../../fixture/data/follow.fixture");
 
 /// Instructions per SysTick count: with `-icount shift=0` each instruction takes 1 ns of
-/// virtual time and SysTick runs from the 25 MHz reference clock (40 ns a tick).
+/// virtual time and SysTick runs from the 25 MHz reference clock (40 ns a tick). The
+/// calibration at start-up checks it, so a QEMU that counts otherwise fails the run.
 const INSTRUCTIONS_PER_TICK: u32 = 40;
+/// The calibration's `asm::delay` argument: in cortex-m 0.7.10 `delay(n)` runs n + 1
+/// iterations of a two-instruction loop (`subs`, `bne`), so 2 (n + 1) instructions.
+const CALIBRATION_DELAY: u32 = 2_000_000;
+const CALIBRATION_INSTRUCTIONS: u32 = 2 * (CALIBRATION_DELAY + 1);
+/// The bottom of RAM (memory.x), where the stack ends: the image links with flip-link,
+/// which puts the stack below `.data` and `.bss`, so an overflow runs off the bottom of
+/// RAM and faults instead of silently overwriting the follower's statics.
+const RAM_ORIGIN: usize = 0x2000_0000;
 const PAINT: u32 = 0x5A5A_A5A5;
 const MAX_STEPS: usize = 512;
 
 unsafe extern "C" {
-    static mut __sheap: u32;
     static _stack_start: u32;
 }
 
@@ -45,17 +53,22 @@ fn fail(out: &mut hio::HostStream, why: &str) -> ! {
     }
 }
 
+/// The lowest stack address: with flip-link the stack grows down to the bottom of RAM.
+fn stack_bottom() -> usize {
+    RAM_ORIGIN
+}
+
 /// Fills the unused stack below the current stack pointer with a pattern, so the high
 /// water mark can be read back at the end.
 #[inline(never)]
 fn paint_stack() {
     let sp = cortex_m::register::msp::read() as usize;
-    let bottom = (&raw mut __sheap) as usize;
+    let bottom = stack_bottom();
     let mut p = bottom;
     // Leave 64 bytes below the current frame untouched.
     while p + 64 < sp {
-        // SAFETY: [__sheap, sp - 64) is RAM no one uses yet (no heap; the stack grows
-        // down towards it and has not reached it), word-aligned by the linker script.
+        // SAFETY: [RAM_ORIGIN, sp - 64) is RAM no one uses yet: flip-link put .data and
+        // .bss above the stack, there is no heap, and the stack has not grown there.
         unsafe { core::ptr::write_volatile(p as *mut u32, PAINT) };
         p += 4;
     }
@@ -64,10 +77,10 @@ fn paint_stack() {
 /// Bytes of stack ever used: from the top of the stack down to the lowest word that no
 /// longer holds the paint pattern.
 fn stack_high_water() -> usize {
-    let bottom = (&raw mut __sheap) as usize;
+    let bottom = stack_bottom();
     let top = (&raw const _stack_start) as usize;
     let mut p = bottom;
-    // SAFETY: reading RAM words between the end of .bss and the top of the stack.
+    // SAFETY: reading RAM words between the bottom of RAM and the top of the stack.
     while p < top && unsafe { core::ptr::read_volatile(p as *const u32) } == PAINT {
         p += 4;
     }
@@ -80,6 +93,29 @@ fn median_and_worst(v: &mut [u32]) -> (u32, u32) {
         [] => (0, 0),
         _ => (v[v.len() / 2], v[v.len() - 1]),
     }
+}
+
+/// Proves the stack guard (`--features overflow-probe`, run by firmware/run.sh): recurses
+/// until the stack runs off the bottom of RAM, which must stop the core, never return.
+#[cfg(feature = "overflow-probe")]
+fn overflow_probe(out: &mut hio::HostStream) -> ! {
+    #[allow(unconditional_recursion)]
+    #[inline(never)]
+    fn recurse(depth: u32) -> u32 {
+        let mut frame = [depth; 64];
+        core::hint::black_box(&mut frame);
+        recurse(depth + 1).wrapping_add(frame[3])
+    }
+    let _ = writeln!(out, "# overflow-probe: recursing until the stack runs out");
+    let depth = recurse(0);
+    fail(
+        out,
+        if depth > 0 {
+            "overflow-probe returned"
+        } else {
+            "overflow-probe returned 0"
+        },
+    )
 }
 
 #[entry]
@@ -101,11 +137,25 @@ fn main() -> ! {
     let elapsed =
         |start: u32| start.wrapping_sub(cortex_m::peripheral::SYST::get_current()) & 0x00FF_FFFF;
 
-    // Calibration: `asm::delay(n)` runs n/2 iterations of a two-instruction loop.
+    // Calibration: a loop of known length against SysTick.
     let start = cortex_m::peripheral::SYST::get_current();
-    cortex_m::asm::delay(4_000_000);
+    cortex_m::asm::delay(CALIBRATION_DELAY);
     let calib = elapsed(start);
-    let _ = writeln!(out, "# calibration delay(4000000) ticks {calib}");
+    let _ = writeln!(
+        out,
+        "# calibration delay({CALIBRATION_DELAY}) ticks {calib}"
+    );
+    // Every instruction count below is ticks x INSTRUCTIONS_PER_TICK: refuse to report
+    // any if the emulator's clock does not count that way (1 % for the loop's set-up).
+    let counted = calib * INSTRUCTIONS_PER_TICK;
+    if counted.abs_diff(CALIBRATION_INSTRUCTIONS) > CALIBRATION_INSTRUCTIONS / 100 {
+        fail(
+            &mut out,
+            "calibration: SysTick does not count 40 instructions a tick",
+        );
+    }
+    #[cfg(feature = "overflow-probe")]
+    overflow_probe(&mut out);
     let Ok(mut runner) = Runner::new() else {
         fail(&mut out, "runner parameters rejected")
     };
