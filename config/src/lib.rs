@@ -64,6 +64,8 @@ pub struct RobotConfig {
     pub mavlink: Mavlink,
     /// ROS 2 topic names in recorded logs.
     pub topics: Topics,
+    /// Where the live sensors come from (`subtrack sensors listen`).
+    pub inputs: Inputs,
 }
 
 /// The robot platform.
@@ -446,6 +448,111 @@ impl Default for Topics {
     }
 }
 
+/// Where the live sensors come from: per sensor a driver's ROS 2 topic over DDS, or
+/// (the LiDAR) the Ouster's own UDP packets; odometry also from the autopilot.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Inputs {
+    /// DDS domain of the ROS 2 inputs; unset: `ROS_DOMAIN_ID`, else 0 (0..=232).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub domain_id: Option<u16>,
+    /// An input that delivers nothing for this long is reported by name, seconds.
+    pub silence_timeout_s: f32,
+    /// The LiDAR.
+    pub lidar: LidarInput,
+    /// The event camera.
+    pub events: EventsInput,
+    /// The robot's odometry.
+    pub odometry: OdometryInput,
+}
+
+impl Default for Inputs {
+    fn default() -> Self {
+        Self {
+            domain_id: None,
+            silence_timeout_s: 3.0,
+            lidar: LidarInput::Ros2(Ros2Input::default()),
+            events: EventsInput::Ros2(Ros2Input::default()),
+            odometry: OdometryInput::Ros2(Ros2Input::default()),
+        }
+    }
+}
+
+/// A ROS 2 topic read over DDS.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Ros2Input {
+    /// The topic; empty: the matching `[topics]` entry.
+    #[serde(skip_serializing_if = "String::is_empty")]
+    pub topic: String,
+}
+
+impl Ros2Input {
+    /// The topic to read: this one, else `default` (from `[topics]`).
+    pub fn topic_or<'a>(&'a self, default: &'a str) -> &'a str {
+        if self.topic.is_empty() {
+            default
+        } else {
+            &self.topic
+        }
+    }
+}
+
+/// An Ouster sensor's UDP packets, decoded with its metadata.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OusterUdpInput {
+    /// Local address to receive on (`0.0.0.0`: every interface; the sensor sends to
+    /// the host set as its `udp_dest`).
+    pub address: String,
+    /// UDP port of the lidar packets (the sensor's `udp_port_lidar`).
+    pub lidar_port: u16,
+    /// UDP port of the IMU packets (`udp_port_imu`).
+    pub imu_port: u16,
+    /// The sensor's metadata JSON (`GET /api/v1/sensor/metadata`), relative to the
+    /// working directory.
+    pub metadata: String,
+}
+
+impl Default for OusterUdpInput {
+    fn default() -> Self {
+        Self {
+            address: "0.0.0.0".into(),
+            lidar_port: 7502,
+            imu_port: 7503,
+            metadata: String::new(),
+        }
+    }
+}
+
+/// Where the point clouds come from.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum LidarInput {
+    /// The Ouster's UDP packets.
+    OusterUdp(OusterUdpInput),
+    /// `sensor_msgs/msg/PointCloud2` from ouster-ros (default `topics.points`).
+    Ros2(Ros2Input),
+}
+
+/// Where the events come from.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum EventsInput {
+    /// `event_camera_msgs/msg/EventPacket` from metavision_driver (default `topics.events`).
+    Ros2(Ros2Input),
+}
+
+/// Where the odometry comes from.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum OdometryInput {
+    /// `nav_msgs/msg/Odometry` from an odometry node (default `topics.odom`).
+    Ros2(Ros2Input),
+    /// The autopilot's MAVLink ODOMETRY on the `[mavlink]` link.
+    Mavlink,
+}
+
 fn check(
     ok: bool,
     key: &'static str,
@@ -483,6 +590,33 @@ fn non_negative(key: &'static str, v: f32) -> Result<(), ConfigError> {
 
 fn finite(key: &'static str, v: f32) -> Result<(), ConfigError> {
     check(v.is_finite(), key, v, "must be finite")
+}
+
+fn validate_ouster(o: &OusterUdpInput) -> Result<(), ConfigError> {
+    check(
+        o.address.parse::<std::net::IpAddr>().is_ok(),
+        "inputs.lidar.address",
+        &o.address,
+        "must be an IP address to receive on (0.0.0.0 for every interface)",
+    )?;
+    check(
+        o.lidar_port > 0,
+        "inputs.lidar.lidar_port",
+        o.lidar_port,
+        "must be 1..=65535",
+    )?;
+    check(
+        o.imu_port > 0 && o.imu_port != o.lidar_port,
+        "inputs.lidar.imu_port",
+        o.imu_port,
+        "must be 1..=65535 and differ from inputs.lidar.lidar_port",
+    )?;
+    check(
+        !o.metadata.is_empty(),
+        "inputs.lidar.metadata",
+        "\"\"",
+        "must name the sensor's metadata JSON file",
+    )
 }
 
 impl RobotConfig {
@@ -764,6 +898,37 @@ impl RobotConfig {
                 "must be an absolute ROS topic name starting with '/'",
             )?;
         }
+        self.validate_inputs()
+    }
+
+    fn validate_inputs(&self) -> Result<(), ConfigError> {
+        let i = &self.inputs;
+        if let Some(d) = i.domain_id {
+            check(
+                d <= 232,
+                "inputs.domain_id",
+                d,
+                "must be 0..=232 (DDS port mapping)",
+            )?;
+        }
+        positive("inputs.silence_timeout_s", i.silence_timeout_s)?;
+        let topic = |key: &'static str, r: &Ros2Input| {
+            check(
+                r.topic.is_empty() || r.topic.starts_with('/'),
+                key,
+                &r.topic,
+                "must be empty (the [topics] entry) or an absolute ROS topic name",
+            )
+        };
+        match &i.lidar {
+            LidarInput::Ros2(r) => topic("inputs.lidar.topic", r)?,
+            LidarInput::OusterUdp(o) => validate_ouster(o)?,
+        }
+        let EventsInput::Ros2(r) = &i.events;
+        topic("inputs.events.topic", r)?;
+        if let OdometryInput::Ros2(r) = &i.odometry {
+            topic("inputs.odometry.topic", r)?;
+        }
         Ok(())
     }
 
@@ -950,6 +1115,60 @@ mod tests {
                 other => panic!("{text}: expected {key} out of range, got {other:?}"),
             }
         }
+    }
+
+    #[test]
+    fn inputs_parse_and_name_their_keys() {
+        let text = "[inputs]\ndomain_id = 7\n[inputs.lidar]\nkind = \"ouster-udp\"\n\
+                    metadata = \"os0.json\"\n[inputs.odometry]\nkind = \"mavlink\"\n";
+        let cfg = RobotConfig::from_toml(text, "t.toml").unwrap();
+        assert_eq!(cfg.inputs.domain_id, Some(7));
+        let LidarInput::OusterUdp(o) = &cfg.inputs.lidar else {
+            panic!("{:?}", cfg.inputs.lidar)
+        };
+        assert_eq!(
+            (o.lidar_port, o.imu_port, o.address.as_str()),
+            (7502, 7503, "0.0.0.0")
+        );
+        assert_eq!(cfg.inputs.odometry, OdometryInput::Mavlink);
+        let back = RobotConfig::from_toml(&cfg.to_toml().unwrap(), "back").unwrap();
+        assert_eq!(back, cfg);
+        let EventsInput::Ros2(e) = &cfg.inputs.events;
+        assert_eq!(e.topic_or(&cfg.topics.events), "/event_camera/events");
+        let example = RobotConfig::from_toml(EXAMPLE, "example").unwrap();
+        assert_eq!(example.inputs, Inputs::default(), "the example lists the defaults");
+        for (text, key) in [
+            ("[inputs]\ndomain_id = 300\n", "inputs.domain_id"),
+            (
+                "[inputs.lidar]\nkind = \"ouster-udp\"\n",
+                "inputs.lidar.metadata",
+            ),
+            (
+                "[inputs.lidar]\nkind = \"ouster-udp\"\nmetadata = \"m\"\naddress = \"os\"\n",
+                "inputs.lidar.address",
+            ),
+            (
+                "[inputs.lidar]\nkind = \"ouster-udp\"\nmetadata = \"m\"\nimu_port = 7502\n",
+                "inputs.lidar.imu_port",
+            ),
+            (
+                "[inputs.events]\nkind = \"ros2\"\ntopic = \"ev\"\n",
+                "inputs.events.topic",
+            ),
+            (
+                "[inputs]\nsilence_timeout_s = 0.0\n",
+                "inputs.silence_timeout_s",
+            ),
+        ] {
+            match RobotConfig::from_toml(text, "t.toml") {
+                Err(ConfigError::OutOfRange { key: k, .. }) => assert_eq!(k, key, "{text}"),
+                other => panic!("{text}: expected {key} out of range, got {other:?}"),
+            }
+        }
+        let err = RobotConfig::from_toml("[inputs.lidar]\nkind = \"velodyne\"\n", "t.toml");
+        assert!(err.unwrap_err().to_string().contains("velodyne"));
+        let err = RobotConfig::from_toml("[inputs.lidar]\nkind = \"ros2\"\nport = 1\n", "t");
+        assert!(err.unwrap_err().to_string().contains("port"));
     }
 
     #[test]
