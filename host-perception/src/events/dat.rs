@@ -119,7 +119,9 @@ impl Decoder {
 
     /// Ends the stream: [`DecodeErrorKind::Truncated`] if it stopped inside a record.
     pub fn finish(&self) -> Result<(), DecodeError> {
-        if self.carry_len == 0 {
+        // A stream that ends before its type and size bytes (an empty file, a header
+        // cut short) is truncated, not an empty recording.
+        if self.carry_len == 0 && !self.prelude {
             return Ok(());
         }
         Err(DecodeError {

@@ -23,7 +23,7 @@ use std::sync::Arc;
 pub const MAX_RECORD: u64 = 256 << 20;
 
 /// How much message data is held back to put out-of-order messages back in order.
-pub const REORDER_BYTES: usize = 64 << 20;
+pub const REORDER_BYTES: usize = 256 << 20;
 
 const OP_HEADER: u8 = 0x01;
 const OP_FOOTER: u8 = 0x02;

@@ -1,0 +1,472 @@
+//! Bad input over every command, run on the built binary: each case gives the exit
+//! code it must end with (docs/cli.md) and a phrase standard error must contain. No
+//! case may panic (exit 101), abort (134) or run past its time cap, and no input may
+//! change. Every file lives in a temporary folder made for the run.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic, missing_docs)]
+
+use std::io::{Cursor, Read};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use subtrack_perception::replay::McapLogWriter;
+use subtrack_perception::replay::log::LogReader;
+use subtrack_perception::ros::{Header, Odometry, Pose, Time};
+
+const BIN: &str = env!("CARGO_BIN_EXE_subtrack");
+/// Per case: the slowest (a replay of the 2 s fixture) takes well under a second.
+const CAP: Duration = Duration::from_secs(60);
+/// Per case: a virtual-memory cap (KiB) far above any honest run, far below the
+/// terabytes a trusted length field would ask for.
+const MEM_KIB: u64 = 4 << 20;
+
+fn workdir() -> PathBuf {
+    let d = std::env::temp_dir().join(format!("subtrack-bad-input-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn fixture() -> Vec<u8> {
+    std::fs::read(
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("host-perception/tests/fixtures/person_walk.mcap"),
+    )
+    .unwrap()
+}
+
+/// A small EVT 3.0 recording: a header, then time words and a few events.
+fn evt3() -> Vec<u8> {
+    let mut b = b"% evt 3.0\n% format EVT3;height=720;width=1280\n% end\n".to_vec();
+    for i in 0..2000u16 {
+        for w in [
+            0x8000u16,
+            0x6000 | (i & 0xFFF),
+            (i % 700) & 0x7FF,
+            0x2000 | (i % 1200),
+        ] {
+            b.extend_from_slice(&w.to_le_bytes());
+        }
+    }
+    b
+}
+
+/// How a case runs the binary.
+#[derive(Clone, Copy, PartialEq)]
+enum Io {
+    /// Standard streams captured.
+    Normal,
+    /// Standard output a pipe whose reader has gone.
+    StdoutGone,
+    /// Standard error a pipe whose reader has gone.
+    StderrGone,
+    /// Standard output closed before the start (`>&-`).
+    StdoutClosed,
+}
+
+struct Case {
+    name: &'static str,
+    args: Vec<String>,
+    io: Io,
+    code: i32,
+    stderr: &'static str,
+}
+
+fn case(name: &'static str, args: &[&str], code: i32, stderr: &'static str) -> Case {
+    Case {
+        name,
+        args: args.iter().map(|s| s.to_string()).collect(),
+        io: Io::Normal,
+        code,
+        stderr,
+    }
+}
+
+fn with_io(mut c: Case, io: Io) -> Case {
+    c.io = io;
+    c
+}
+
+/// Runs a case under the memory and time caps; returns (exit code, stderr).
+fn run(c: &Case, dir: &Path) -> (i32, String) {
+    let redirect = if c.io == Io::StdoutClosed { " >&-" } else { "" };
+    let script = format!("ulimit -v {MEM_KIB}; exec \"$0\" \"$@\"{redirect}");
+    let mut cmd = Command::new("sh");
+    cmd.arg("-c")
+        .arg(script)
+        .arg(BIN)
+        .args(&c.args)
+        .current_dir(dir);
+    cmd.stdin(Stdio::null());
+    cmd.stdout(if c.io == Io::StdoutClosed {
+        Stdio::inherit()
+    } else {
+        Stdio::piped()
+    });
+    cmd.stderr(Stdio::piped());
+    let mut child = cmd.spawn().unwrap();
+    let mut out = child.stdout.take();
+    let mut err = child.stderr.take();
+    if c.io == Io::StdoutGone {
+        drop(out.take());
+    }
+    if c.io == Io::StderrGone {
+        drop(err.take());
+    }
+    let reader = std::thread::spawn(move || {
+        let mut s = String::new();
+        if let Some(mut e) = err {
+            let _ = e.read_to_string(&mut s);
+        }
+        s
+    });
+    let drain = std::thread::spawn(move || {
+        if let Some(mut o) = out {
+            let _ = std::io::copy(&mut o, &mut std::io::sink());
+        }
+    });
+    let t0 = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if t0.elapsed() > CAP {
+            let _ = child.kill();
+            panic!("{}: still running after {CAP:?} (a hang)", c.name);
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    drain.join().unwrap();
+    let stderr = reader.join().unwrap();
+    (status.code().unwrap_or(-1), stderr)
+}
+
+/// A log whose every odometry pose is NaN.
+fn nan_odometry() -> Vec<u8> {
+    let mut w = McapLogWriter::new(Cursor::new(Vec::new()), "ros2").unwrap();
+    for i in 0..20u64 {
+        let t = 1_000_000_000 + i * 50_000_000;
+        let header = Header {
+            stamp: Time::from_nanos(t),
+            frame_id: "odom".into(),
+        };
+        let pose = Pose {
+            position: [f64::NAN, f64::INFINITY, 0.0],
+            orientation: [0.0, 0.0, f64::NAN, 1.0],
+        };
+        w.write_odometry(
+            "/odom",
+            t,
+            &Odometry::planar(header, "base_link", pose, 0.0, 0.0),
+        )
+        .unwrap();
+    }
+    w.finish().unwrap().into_inner()
+}
+
+/// The fixture with its messages written in reverse file order.
+fn reversed(log: &[u8]) -> Vec<u8> {
+    let mut r = LogReader::new(Cursor::new(log), log.len() as u64);
+    let mut msgs = Vec::new();
+    while let Some(m) = r.next_message().unwrap() {
+        msgs.push(m);
+    }
+    let mut w = McapLogWriter::new(Cursor::new(Vec::new()), "ros2").unwrap();
+    for m in msgs.iter().rev() {
+        let s = m.channel.schema.as_ref().unwrap();
+        w.write_raw(
+            &m.channel.topic,
+            &s.name,
+            &s.encoding,
+            &s.data,
+            "cdr",
+            m.log_time,
+            &m.data,
+        )
+        .unwrap();
+    }
+    w.finish().unwrap().into_inner()
+}
+
+/// The fixture with the length field of the record after the header set to 2^40.
+fn huge_length(log: &[u8]) -> Vec<u8> {
+    let mut d = log.to_vec();
+    let first = 8 + 9 + u64::from_le_bytes(d[9..17].try_into().unwrap()) as usize;
+    d[first + 1..first + 9].copy_from_slice(&(1u64 << 40).to_le_bytes());
+    d
+}
+
+fn write_inputs(dir: &Path) -> Vec<(&'static str, Vec<u8>)> {
+    let log = fixture();
+    let n = log.len();
+    let mut flipped = log.clone();
+    flipped[n / 2] ^= 0xFF;
+    let files = vec![
+        ("in.raw", evt3()),
+        ("in.mcap", log.clone()),
+        ("huge.mcap", huge_length(&log)),
+        ("cut.mcap", log[..n * 6 / 10].to_vec()),
+        ("flip.mcap", flipped),
+        ("text.mcap", b"not an MCAP file\n".to_vec()),
+        ("empty.mcap", Vec::new()),
+        ("nan.mcap", nan_odometry()),
+        ("reversed.mcap", reversed(&log)),
+        ("empty.dat", Vec::new()),
+        (
+            "short.dat",
+            b"% Version 2\n% Width 640\n% Height 480\n".to_vec(),
+        ),
+        ("bad.toml", b"[events]\nwindow_ms = -1.0\n".to_vec()),
+    ];
+    for (name, bytes) in &files {
+        std::fs::write(dir.join(name), bytes).unwrap();
+    }
+    std::fs::create_dir_all(dir.join("folder.mcap")).unwrap();
+    std::os::unix::fs::symlink("in.raw", dir.join("link.raw")).unwrap();
+    std::os::unix::fs::symlink("in.mcap", dir.join("link.mcap")).unwrap();
+    files
+}
+
+fn cases() -> Vec<Case> {
+    vec![
+        // 1: lengths that would allocate terabytes.
+        case(
+            "replay, chunk length 2^40",
+            &["replay", "huge.mcap", "--out", "o1.mcap"],
+            3,
+            "claims",
+        ),
+        case(
+            "lidar detect, chunk length 2^40",
+            &["lidar", "detect", "huge.mcap"],
+            3,
+            "claims",
+        ),
+        // 2, 3: closed pipes.
+        with_io(
+            case("config defaults | (gone)", &["config", "defaults"], 141, ""),
+            Io::StdoutGone,
+        ),
+        with_io(
+            case("sim --list | (gone)", &["sim", "--list"], 141, ""),
+            Io::StdoutGone,
+        ),
+        with_io(
+            case(
+                "lidar detect | (gone)",
+                &["lidar", "detect", "in.mcap"],
+                141,
+                "",
+            ),
+            Io::StdoutGone,
+        ),
+        with_io(
+            case(
+                "events decode 2>(gone)",
+                &["events", "decode", "in.raw", "-o", "o.csv"],
+                0,
+                "",
+            ),
+            Io::StderrGone,
+        ),
+        with_io(
+            case(
+                "replay 2>(gone)",
+                &["replay", "in.mcap", "--out", "o2.mcap"],
+                0,
+                "",
+            ),
+            Io::StderrGone,
+        ),
+        // 4, 5, 6: output = input.
+        case(
+            "events decode IN -o IN",
+            &["events", "decode", "in.raw", "-o", "in.raw"],
+            2,
+            "it is the input",
+        ),
+        case(
+            "events decode IN -o symlink",
+            &["events", "decode", "in.raw", "-o", "link.raw"],
+            2,
+            "it is the input",
+        ),
+        case(
+            "events decode symlink -o ./IN",
+            &["events", "decode", "link.raw", "-o", "./in.raw"],
+            2,
+            "it is the input",
+        ),
+        case(
+            "replay IN --out IN",
+            &["replay", "in.mcap", "--out", "in.mcap"],
+            2,
+            "it is the input",
+        ),
+        case(
+            "replay IN --out symlink",
+            &["replay", "in.mcap", "--out", "link.mcap"],
+            2,
+            "it is the input",
+        ),
+        // 7: damaged or foreign files.
+        case(
+            "replay truncated",
+            &["replay", "cut.mcap", "--out", "o3.mcap"],
+            3,
+            "input damaged",
+        ),
+        case(
+            "replay flipped byte",
+            &["replay", "flip.mcap", "--out", "o4.mcap"],
+            3,
+            "CRC mismatch",
+        ),
+        case(
+            "replay text",
+            &["replay", "text.mcap", "--out", "o5.mcap"],
+            3,
+            "not an MCAP",
+        ),
+        case(
+            "replay empty",
+            &["replay", "empty.mcap", "--out", "o6.mcap"],
+            3,
+            "not an MCAP",
+        ),
+        case(
+            "replay a RAW file",
+            &["replay", "in.raw", "--out", "o7.mcap"],
+            3,
+            "not an MCAP",
+        ),
+        case(
+            "replay a folder",
+            &["replay", "folder.mcap", "--out", "o8.mcap"],
+            1,
+            "folder",
+        ),
+        // 8: unusable messages, a topic that is not there.
+        case(
+            "replay, no configured odometry",
+            &[
+                "replay",
+                "in.mcap",
+                "--out",
+                "o9.mcap",
+                "--odom-topic",
+                "/nope",
+            ],
+            3,
+            "missing topic",
+        ),
+        // 9: NaN odometry.
+        case(
+            "replay, NaN odometry",
+            &["replay", "nan.mcap", "--out", "o10.mcap"],
+            3,
+            "not finite",
+        ),
+        // 10: out of order, put back in order.
+        case(
+            "replay, reversed log",
+            &["replay", "reversed.mcap", "--out", "o11.mcap"],
+            0,
+            "out of log-time order",
+        ),
+        // 11: lidar detect arguments.
+        case(
+            "lidar detect --threshold nan",
+            &["lidar", "detect", "in.mcap", "--threshold", "NaN"],
+            2,
+            "--threshold",
+        ),
+        case(
+            "lidar detect --topic /nope",
+            &["lidar", "detect", "in.mcap", "--topic", "/nope"],
+            2,
+            "not in the log",
+        ),
+        case(
+            "lidar detect --topic /odom",
+            &["lidar", "detect", "in.mcap", "--topic", "/odom"],
+            2,
+            "carries nav_msgs/msg/Odometry",
+        ),
+        // 12: DAT files without their type and size bytes.
+        case(
+            "events decode empty .dat",
+            &["events", "decode", "empty.dat"],
+            3,
+            "ends inside a word",
+        ),
+        case(
+            "events detect empty .dat",
+            &["events", "detect", "empty.dat"],
+            3,
+            "ends inside a word",
+        ),
+        case(
+            "events decode header-only .dat",
+            &["events", "decode", "short.dat"],
+            3,
+            "ends inside a word",
+        ),
+        // 13: standard output closed.
+        with_io(
+            case(
+                "events decode >&-",
+                &["events", "decode", "in.raw"],
+                1,
+                "standard output is closed",
+            ),
+            Io::StdoutClosed,
+        ),
+        // 14: configuration.
+        case(
+            "config check, bad value",
+            &["--config", "bad.toml", "config", "check"],
+            2,
+            "events.window_ms",
+        ),
+        // 20: messages that name the right thing.
+        case(
+            "replay --out missing/o.mcap",
+            &["replay", "in.mcap", "--out", "missing/o.mcap"],
+            2,
+            "does not exist",
+        ),
+        case(
+            "events detect, bad --window-ms",
+            &["events", "detect", "in.raw", "--window-ms", "0"],
+            2,
+            "--window-ms",
+        ),
+    ]
+}
+
+#[test]
+fn bad_input_never_panics_hangs_destroys_or_exits_0() {
+    let dir = workdir();
+    let inputs = write_inputs(&dir);
+    let mut failures = Vec::new();
+    for c in cases() {
+        let (code, stderr) = run(&c, &dir);
+        let ok = code == c.code && stderr.contains(c.stderr) && !stderr.contains("panicked");
+        if !ok {
+            failures.push(format!(
+                "{}: exit {code} (want {}), stderr lacks {:?} or panicked:\n{stderr}",
+                c.name, c.code, c.stderr
+            ));
+        }
+    }
+    for (name, bytes) in &inputs {
+        assert_eq!(
+            &std::fs::read(dir.join(name)).unwrap(),
+            bytes,
+            "{name} was changed"
+        );
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+    assert!(failures.is_empty(), "{}", failures.join("\n\n"));
+}
