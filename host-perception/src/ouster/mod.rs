@@ -47,7 +47,7 @@ pub use cloud::frame_to_cloud;
 pub use fields::{Field, Frame};
 pub use frame::{Assembler, Completion, FrameInfo, FrameSink, FrameStats};
 pub use metadata::{ColumnWindow, DataFormat, LidarMode, MetadataError, Profile, SensorMetadata};
-pub use packet::{Checks, Column, CrcCheck, PacketError, PacketFormat, Pixel, crc64_xz};
+pub use packet::{Checks, Column, CrcCheck, PacketError, PacketFormat, Pixel, Sizes, crc64_xz};
 pub use reflector::{ReflectorError, ReflectorFilter, ReflectorScan};
 pub use udp::{OusterReceiver, ReceiveSummary, ReceiverConfig, UdpError};
 pub use xyz::{PointFrame, XyzLut};

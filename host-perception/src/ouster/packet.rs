@@ -377,6 +377,28 @@ impl Column<'_> {
         }
     }
 
+    /// Calls `f(row, range_mm)` for each channel whose first-return reflectivity is at
+    /// least `min_reflectivity`, and gives how many channels were below it: the live
+    /// filter's pass, one byte read per dim pixel.
+    #[inline]
+    pub fn bright_returns(&self, min_reflectivity: u16, f: impl FnMut(usize, u32)) -> u32 {
+        let px = self.pixels;
+        match self.profile {
+            Profile::Legacy => {
+                bright::<12, 4>(px, min_reflectivity, f, |p| le_u32(p, 0) & 0x000f_ffff)
+            }
+            Profile::Rng19Rfl8Sig16Nir16 => {
+                bright::<12, 4>(px, min_reflectivity, f, |p| le_u32(p, 0) & 0x0007_ffff)
+            }
+            Profile::Rng19Rfl8Sig16Nir16Dual => {
+                bright::<16, 3>(px, min_reflectivity, f, |p| le_u32(p, 0) & 0x0007_ffff)
+            }
+            Profile::Rng15Rfl8Nir8 => bright::<4, 2>(px, min_reflectivity, f, |p| {
+                u32::from(le_u16(p, 0) & 0x7fff) << 3
+            }),
+        }
+    }
+
     /// Every field of channel `row`.
     pub fn pixel(&self, row: usize) -> Pixel {
         let p = self.px(row);
@@ -421,6 +443,26 @@ impl Column<'_> {
     }
 }
 
+/// The bright-pixel pass for pixels of `PIX` bytes with reflectivity at `REFL`.
+#[inline(always)]
+fn bright<const PIX: usize, const REFL: usize>(
+    pixels: &[u8],
+    min: u16,
+    mut f: impl FnMut(usize, u32),
+    range: impl Fn(&[u8]) -> u32,
+) -> u32 {
+    const { assert!(REFL < PIX) };
+    let mut dim = 0;
+    for (u, p) in pixels.chunks_exact(PIX).enumerate() {
+        if u16::from(p[REFL]) < min {
+            dim += 1;
+        } else {
+            f(u, range(p));
+        }
+    }
+    dim
+}
+
 #[inline(always)]
 fn byte(b: &[u8], at: usize) -> u8 {
     b.get(at).copied().unwrap_or(0)
@@ -452,31 +494,11 @@ fn le_uint(b: &[u8], at: usize, n: usize) -> u64 {
 }
 
 /// CRC-64/XZ (ECMA-182 polynomial, reflected, init and final xor all ones), the
-/// footer check of Ouster packets.
+/// footer check of Ouster packets; carry-less multiplication where the CPU has it.
 pub fn crc64_xz(data: &[u8]) -> u64 {
-    const TABLE: [u64; 256] = crc_table();
-    let mut crc = u64::MAX;
-    for &b in data {
-        crc = TABLE[((crc ^ u64::from(b)) & 0xff) as usize] ^ (crc >> 8);
-    }
-    !crc
-}
-
-const fn crc_table() -> [u64; 256] {
-    const POLY: u64 = 0xC96C_5795_D787_0F42; // 0x42F0E1EBA9EA3693 reflected
-    let mut table = [0u64; 256];
-    let mut i = 0;
-    while i < 256 {
-        let mut c = i as u64;
-        let mut k = 0;
-        while k < 8 {
-            c = if c & 1 == 1 { (c >> 1) ^ POLY } else { c >> 1 };
-            k += 1;
-        }
-        table[i] = c;
-        i += 1;
-    }
-    table
+    let mut d = crc64fast::Digest::new();
+    d.write(data);
+    d.sum64()
 }
 
 #[cfg(test)]

@@ -107,25 +107,26 @@ impl FrameSink for ReflectorScan {
             *t = col.timestamp;
         }
         let f = self.filter;
-        let h = self.lut.height;
-        self.stats.total += h as u32;
-        for u in 0..h {
-            let (range, refl) = col.range_reflectivity(u);
-            let value = f32::from(refl);
-            if value < f.threshold {
-                self.stats.below_threshold += 1;
-            } else if range == 0 {
-                self.stats.zero_range += 1;
+        // Reflectivity is an integer: keeping `value >= threshold` is keeping
+        // `value >= ceil(threshold)`.
+        let min = f.threshold.max(0.0).ceil().min(256.0) as u16;
+        let (lut, stats) = (&self.lut, &mut self.stats);
+        let (kept, kept_column) = (&mut self.kept, &mut self.kept_column);
+        stats.total += lut.height as u32;
+        let dim = col.bright_returns(min, |u, range| {
+            if range == 0 {
+                stats.zero_range += 1;
             } else if range < f.min_range_mm || range > f.max_range_mm {
-                self.stats.out_of_range += 1;
+                stats.out_of_range += 1;
             } else {
-                self.stats.kept += 1;
-                self.kept.push(KeptPoint {
-                    p: self.lut.point(u, v, range),
-                    value,
+                stats.kept += 1;
+                kept.push(KeptPoint {
+                    p: lut.point(u, v, range),
+                    value: f32::from(col.range_reflectivity(u).1),
                 });
-                self.kept_column.push(col.measurement_id);
+                kept_column.push(col.measurement_id);
             }
-        }
+        });
+        stats.below_threshold += dim;
     }
 }
