@@ -217,6 +217,22 @@ fn write_inputs(dir: &Path) -> Vec<(&'static str, Vec<u8>)> {
             b"% Version 2\n% Width 640\n% Height 480\n".to_vec(),
         ),
         ("bad.toml", b"[events]\nwindow_ms = -1.0\n".to_vec()),
+        (
+            "band.toml",
+            b"[events]\nband_hz = [0.001, 0.002]\n".to_vec(),
+        ),
+        (
+            "band3.toml",
+            b"[events]\nband_hz = [8.0, 12.0, 16.0]\n".to_vec(),
+        ),
+        ("window.toml", b"[events]\nwindow_ms = 1e-30\n".to_vec()),
+        ("setpoint.toml", b"[mavlink]\nsetpoint_hz = 1e30\n".to_vec()),
+        ("url.toml", b"[mavlink]\nurl = \"udpout:\"\n".to_vec()),
+        (
+            "compid.toml",
+            b"[mavlink]\nautopilot_component_id = 0\n".to_vec(),
+        ),
+        ("horizon.toml", b"[nmpc]\nhorizon_s = 3.0\n".to_vec()),
     ];
     for (name, bytes) in &files {
         std::fs::write(dir.join(name), bytes).unwrap();
@@ -428,6 +444,62 @@ fn cases() -> Vec<Case> {
             &["--config", "bad.toml", "config", "check"],
             2,
             "events.window_ms",
+        ),
+        case(
+            "config check, band below the filter",
+            &["--config", "band.toml", "config", "check"],
+            2,
+            "events.band_hz",
+        ),
+        case(
+            "config check, 3-value band",
+            &["--config", "band3.toml", "config", "check"],
+            2,
+            "exactly 2",
+        ),
+        case(
+            "config check, window 1e-30",
+            &["--config", "window.toml", "config", "check"],
+            2,
+            "events.window_ms",
+        ),
+        case(
+            "config check, setpoint 1e30",
+            &["--config", "setpoint.toml", "config", "check"],
+            2,
+            "mavlink.setpoint_hz",
+        ),
+        case(
+            "config check, url udpout:",
+            &["--config", "url.toml", "config", "check"],
+            2,
+            "mavlink.url",
+        ),
+        case(
+            "config check, component 0",
+            &["--config", "compid.toml", "config", "check"],
+            2,
+            "autopilot_component_id",
+        ),
+        // 15: a horizon the controller cannot plan is refused, by every command.
+        case(
+            "config check, horizon 3 s",
+            &["--config", "horizon.toml", "config", "check"],
+            2,
+            "nmpc.horizon_s",
+        ),
+        case(
+            "replay, horizon 3 s",
+            &[
+                "--config",
+                "horizon.toml",
+                "replay",
+                "in.mcap",
+                "--out",
+                "o12.mcap",
+            ],
+            2,
+            "nmpc.horizon_s",
         ),
         // 20: messages that name the right thing.
         case(

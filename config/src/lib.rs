@@ -223,6 +223,7 @@ impl Default for Lidar {
 #[serde(deny_unknown_fields, default)]
 pub struct Events {
     /// Pass band of blink frequencies, hertz, `[low, high]`.
+    #[serde(deserialize_with = "exactly_two")]
     pub band_hz: [f32; 2],
     /// Clustering window, milliseconds (default one LiDAR revolution).
     pub window_ms: f32,
@@ -570,6 +571,35 @@ fn check(
     }
 }
 
+/// The lowest blink frequency the event filter can time: its longest period is
+/// 65,535 units of 8 µs (`subtrack_perception::events::filter::MAX_PERIOD_US`).
+pub const MIN_BAND_HZ: f32 = 1e6 / (8.0 * 65_535.0);
+/// The highest blink frequency the event filter accepts.
+pub const MAX_BAND_HZ: f32 = 10_000.0;
+
+/// `udpout:HOST:PORT`, `udpin:ADDR:PORT` or `serial:DEVICE:BAUD`, each part present.
+fn url_ok(url: &str) -> bool {
+    let Some((scheme, rest)) = url.split_once(':') else {
+        return false;
+    };
+    let Some((host, tail)) = rest.rsplit_once(':') else {
+        return false;
+    };
+    match scheme {
+        "udpout" | "udpin" => !host.is_empty() && tail.parse::<u16>().is_ok_and(|p| p > 0),
+        "serial" => !host.is_empty() && tail.parse::<u32>().is_ok_and(|b| b > 0),
+        _ => false,
+    }
+}
+
+/// Exactly two numbers, `[low, high]` (a longer array is an error, not cut short).
+fn exactly_two<'de, D: serde::Deserializer<'de>>(d: D) -> Result<[f32; 2], D::Error> {
+    let v = Vec::<f32>::deserialize(d)?;
+    <[f32; 2]>::try_from(v.as_slice()).map_err(|_| {
+        serde::de::Error::custom(format!("band_hz needs exactly 2 values, got {}", v.len()))
+    })
+}
+
 fn positive(key: &'static str, v: f32) -> Result<(), ConfigError> {
     check(
         v.is_finite() && v > 0.0,
@@ -739,7 +769,18 @@ impl RobotConfig {
             format!("{:?}", e.band_hz),
             "must be [low, high] with 0 < low < high",
         )?;
-        positive("events.window_ms", e.window_ms)?;
+        check(
+            e.band_hz[0] >= MIN_BAND_HZ && e.band_hz[1] <= MAX_BAND_HZ,
+            "events.band_hz",
+            format!("{:?}", e.band_hz),
+            "must lie within [0.0019, 10000] Hz (the event filter's period range)",
+        )?;
+        check(
+            e.window_ms.is_finite() && e.window_ms >= 1.0,
+            "events.window_ms",
+            e.window_ms,
+            "must be at least 1",
+        )?;
         check(
             e.freq_tolerance.is_finite() && e.freq_tolerance > 0.0 && e.freq_tolerance < 1.0,
             "events.freq_tolerance",
@@ -800,6 +841,14 @@ impl RobotConfig {
             "nmpc.horizon_s",
             n.horizon_s,
             "must be a whole number of nmpc.dt steps",
+        )?;
+        // The controller's horizon is a compile-time size (habit 1): the config must
+        // name exactly that many steps, or the replay would plan another horizon.
+        check(
+            steps.round() as usize == subtrack_core::nmpc::DEFAULT_HORIZON,
+            "nmpc.horizon_s",
+            n.horizon_s,
+            "must be nmpc.dt × 40 (the controller plans 40 steps)",
         )?;
         for (k, v) in [
             ("nmpc.w_position", n.w_position),
@@ -862,6 +911,24 @@ impl RobotConfig {
             "mavlink.autopilot_system_id",
             m.autopilot_system_id,
             "must be 1..=255",
+        )?;
+        check(
+            m.autopilot_component_id >= 1,
+            "mavlink.autopilot_component_id",
+            m.autopilot_component_id,
+            "must be 1..=255 (0 is MAVLink's broadcast address)",
+        )?;
+        check(
+            url_ok(&m.url),
+            "mavlink.url",
+            &m.url,
+            "must be udpout:HOST:PORT, udpin:ADDR:PORT or serial:DEVICE:BAUD",
+        )?;
+        check(
+            m.setpoint_hz <= 1000.0,
+            "mavlink.setpoint_hz",
+            m.setpoint_hz,
+            "must be <= 1000 (1 ms between setpoints)",
         )?;
         check(
             m.setpoint_hz.is_finite() && m.setpoint_hz >= 10.0,
