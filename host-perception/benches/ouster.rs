@@ -38,7 +38,7 @@ fn metadata(profile: Profile, crc: bool) -> SensorMetadata {
     m.format.columns_per_frame = W as u32;
     m.format.column_window.end = W as u32 - 1;
     m.format.profile = profile;
-    // Firmware 3.1 and later write (and subtrack then requires) the footer CRC-64.
+    // Firmware 3.x writes the footer CRC-64 (subtrack requires it once one was valid).
     m.firmware = if crc { "v3.1.0" } else { "v2.3.0" }.into();
     m.init_id = INIT_ID;
     m.serial = SERIAL;

@@ -49,3 +49,25 @@ fn os1_32_legacy() {
 fn os2_128_rng19() {
     check_capture("OS-2-128-U1_v2.3.0_1024x10");
 }
+
+/// A CRC capture with one byte of one packet changed: that packet is refused as a CRC
+/// mismatch, and its frame is handed out partial.
+#[test]
+fn corrupted_crc_packet_is_counted() {
+    let Some(_) = data("crc_test.pcap") else {
+        return;
+    };
+    let meta = metadata("crc_test.json");
+    let mut payloads: Vec<Vec<u8>> = lidar_payloads("crc_test.pcap")
+        .into_iter()
+        .filter(|d| d.dst_port == 7502)
+        .map(|d| d.payload)
+        .collect();
+    let (_, clean) = decode_frames(&meta, payloads.clone());
+    assert_eq!(clean.crc_mismatch, 0);
+    payloads[5][1000] ^= 0x10;
+    let (_, stats) = decode_frames(&meta, payloads);
+    assert_eq!(stats.crc_mismatch, 1, "{stats:?}");
+    assert_eq!(stats.packets, clean.packets - 1);
+    assert_eq!(stats.columns_missing, clean.columns_missing + 16);
+}

@@ -12,7 +12,7 @@
 //! The 32-byte packet header holds the packet type (u16 at 0; 1 = lidar), the frame id
 //! (u16 at 2), the init_id (u24 at 4) and the serial number (u40 at 7), little-endian.
 //! The packet footer's last 8 bytes are a CRC-64/XZ of everything before them on
-//! firmware that writes one (3.1 and later; 2.x leaves filler there).
+//! firmware that writes one (3.x; 2.x leaves filler there, see [`CrcCheck`]).
 
 use super::metadata::{ColumnWindow, DataFormat, Profile};
 use thiserror::Error;
@@ -82,16 +82,20 @@ pub enum PacketError {
 pub enum CrcCheck {
     /// Never (LEGACY, or firmware known to write no CRC).
     Off,
-    /// Every packet must carry a valid CRC (firmware 3.1 and later).
+    /// Every packet must carry a valid CRC.
     Required,
-    /// Checked from the first packet whose CRC is valid on (for firmware of unknown
-    /// version, e.g. development builds).
+    /// Required from the first packet whose CRC is valid on: firmware 3.x and
+    /// development builds. Which 3.x release began writing the CRC is not pinned down
+    /// here (the 2.x captures carry filler, a 3.2 build a valid CRC), and a random
+    /// footer matches a CRC-64 with odds of 2⁻⁶⁴, so latching on the first valid one is
+    /// safe for every release.
     Auto,
 }
 
 impl CrcCheck {
     /// The check for a profile and firmware `build_rev` (`v2.3.0`, `v3.1.0`, or a
-    /// development hash).
+    /// development hash): off for LEGACY and 2.x (whose footer is filler), otherwise
+    /// [`CrcCheck::Auto`].
     pub fn for_firmware(profile: Profile, build_rev: &str) -> Self {
         if profile == Profile::Legacy {
             return Self::Off;
@@ -100,8 +104,7 @@ impl CrcCheck {
         let major = parts.next().and_then(|s| s.parse::<u32>().ok());
         let minor = parts.next().and_then(|s| s.parse::<u32>().ok());
         match (major, minor) {
-            (Some(ma), Some(mi)) if (ma, mi) >= (3, 1) => Self::Required,
-            (Some(_), Some(_)) => Self::Off,
+            (Some(ma), Some(_)) if ma < 3 => Self::Off,
             _ => Self::Auto,
         }
     }
@@ -530,7 +533,7 @@ mod tests {
     fn firmware_decides_the_crc() {
         let p = Profile::Rng15Rfl8Nir8;
         assert_eq!(CrcCheck::for_firmware(p, "v2.3.0"), CrcCheck::Off);
-        assert_eq!(CrcCheck::for_firmware(p, "v3.1.0"), CrcCheck::Required);
+        assert_eq!(CrcCheck::for_firmware(p, "v3.1.0"), CrcCheck::Auto);
         assert_eq!(CrcCheck::for_firmware(p, "035522cb"), CrcCheck::Auto);
         assert_eq!(
             CrcCheck::for_firmware(Profile::Legacy, "v3.1.0"),
