@@ -117,7 +117,7 @@ pub fn stdout() -> io::Result<io::BufWriter<io::StdoutLock<'static>>> {
     Ok(io::BufWriter::with_capacity(1 << 16, io::stdout().lock()))
 }
 
-/// Writes formatted text to standard output (use [`out!`] / [`outln!`]).
+/// Writes formatted text to standard output (use `out!` / `outln!`).
 pub fn write_out(args: fmt::Arguments<'_>) -> io::Result<()> {
     if STDOUT_CLOSED.load(Ordering::Relaxed) {
         return Err(closed_stdout());
@@ -127,7 +127,7 @@ pub fn write_out(args: fmt::Arguments<'_>) -> io::Result<()> {
     o.flush()
 }
 
-/// Writes formatted text to standard error, ignoring failures (use [`errln!`]).
+/// Writes formatted text to standard error, ignoring failures (use `errln!`).
 pub fn write_err(args: fmt::Arguments<'_>) {
     let mut e = io::stderr().lock();
     let _ = e.write_fmt(args);
