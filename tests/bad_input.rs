@@ -90,7 +90,13 @@ fn with_io(mut c: Case, io: Io) -> Case {
 /// Runs a case under the memory and time caps; returns (exit code, stderr).
 fn run(c: &Case, dir: &Path) -> (i32, String) {
     let redirect = if c.io == Io::StdoutClosed { " >&-" } else { "" };
-    let script = format!("ulimit -v {MEM_KIB}; exec \"$0\" \"$@\"{redirect}");
+    // A reader that goes away is gone before the command writes (no race).
+    let wait = if matches!(c.io, Io::StdoutGone | Io::StderrGone) {
+        "sleep 0.3; "
+    } else {
+        ""
+    };
+    let script = format!("ulimit -v {MEM_KIB}; {wait}exec \"$0\" \"$@\"{redirect}");
     let mut cmd = Command::new("sh");
     cmd.arg("-c")
         .arg(script)
@@ -541,4 +547,50 @@ fn bad_input_never_panics_hangs_destroys_or_exits_0() {
     }
     std::fs::remove_dir_all(&dir).unwrap();
     assert!(failures.is_empty(), "{}", failures.join("\n\n"));
+}
+
+/// Row 18: a heartbeat at the end of a 60,000-byte datagram is read (a 2,048-byte
+/// receive buffer cut it off and the probe heard no autopilot).
+#[test]
+fn mavlink_probe_reads_whole_datagrams() {
+    use subtrack_bridge::Codec;
+    use subtrack_bridge::common::{
+        HEARTBEAT_DATA, MavAutopilot, MavMessage, MavModeFlag, MavState, MavType,
+    };
+    let port = std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let mut child = Command::new(BIN)
+        .args([
+            "mavlink",
+            "probe",
+            &format!("udpin:127.0.0.1:{port}"),
+            "--seconds",
+            "2",
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        custom_mode: 0,
+        mavtype: MavType::MAV_TYPE_GROUND_ROVER,
+        autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+        base_mode: MavModeFlag::empty(),
+        system_status: MavState::MAV_STATE_STANDBY,
+        mavlink_version: 3,
+    });
+    let frame = Codec::new(1, 1, None).encode(0, &hb);
+    let mut datagram = vec![0u8; 60_000 - frame.as_bytes().len()];
+    datagram.extend_from_slice(frame.as_bytes());
+    let tx = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    for _ in 0..15 {
+        let _ = tx.send_to(&datagram, ("127.0.0.1", port));
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(0), "{stderr}");
 }

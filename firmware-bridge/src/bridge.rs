@@ -45,6 +45,9 @@ pub struct HeardComponent {
     pub heartbeats: u64,
 }
 
+/// The largest UDP payload over IPv4 (65,535 − 8 − 20 bytes): what one receive reads.
+pub const MAX_DATAGRAM: usize = 65_507;
+
 /// A [`Link`] with its codec, a transport and a monotonic clock.
 pub struct Bridge {
     link: Link,
@@ -143,7 +146,8 @@ impl Bridge {
     /// sends whatever the link has due. Returns the link's events. I/O errors other than
     /// timeouts on receive are returned; failed sends are counted.
     pub fn step(&mut self, max_wait: Duration) -> io::Result<Vec<Event>> {
-        let mut buf = [0u8; 2048];
+        // A whole UDP datagram: a shorter buffer cuts big ones and drops their frames.
+        let mut buf = [0u8; MAX_DATAGRAM];
         let n = self.transport.recv(&mut buf, max_wait)?;
         let t = self.now_us();
         let mut frames = Vec::new();
