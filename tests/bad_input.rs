@@ -562,7 +562,7 @@ fn mavlink_probe_reads_whole_datagrams() {
         .local_addr()
         .unwrap()
         .port();
-    let mut child = Command::new(BIN)
+    let child = Command::new(BIN)
         .args([
             "mavlink",
             "probe",
@@ -593,4 +593,74 @@ fn mavlink_probe_reads_whole_datagrams() {
     let out = child.wait_with_output().unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(0), "{stderr}");
+}
+
+/// Row 17: Ctrl-C during a replay finishes the output, a valid MCAP, and exits 130.
+#[test]
+fn sigint_during_replay_leaves_a_valid_output() {
+    use subtrack_perception::fusion::default_rig;
+    use subtrack_perception::replay::synth::{SceneParams, write_scene};
+    let dir = std::env::temp_dir().join(format!("subtrack-sigint-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let p = SceneParams {
+        duration_us: 12_000_000,
+        ..SceneParams::default()
+    };
+    let (log, _) = write_scene(Cursor::new(Vec::new()), &p, &default_rig()).unwrap();
+    let log = log.into_inner();
+    std::fs::write(dir.join("long.mcap"), &log).unwrap();
+    let mut child = Command::new(BIN)
+        .args(["replay", "long.mcap", "--out", "out.mcap"])
+        .current_dir(&dir)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Interrupt once the first output chunk is on disk (messages are flowing), long
+    // before the end of the 12 s log.
+    let t0 = Instant::now();
+    loop {
+        let tmp = std::fs::read_dir(&dir)
+            .unwrap()
+            .filter_map(|e| e.ok())
+            .find(|e| e.file_name().to_string_lossy().starts_with(".out.mcap."));
+        if tmp.is_some_and(|e| e.metadata().is_ok_and(|m| m.len() > 2000)) {
+            break;
+        }
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "replay ended before the interrupt"
+        );
+        assert!(t0.elapsed() < CAP, "no output appeared");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let killed = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(killed.success());
+    let t0 = Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        assert!(t0.elapsed() < CAP, "replay did not stop after SIGINT");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(130), "{stderr}");
+    assert!(stderr.contains("interrupted"), "{stderr}");
+    let written = std::fs::read(dir.join("out.mcap")).unwrap();
+    let mut r = LogReader::new(Cursor::new(&written), written.len() as u64);
+    let mut n = 0;
+    while r.next_message().unwrap().is_some() {
+        n += 1;
+    }
+    assert!(
+        n > 0 && r.damage.is_empty() && r.stopped.is_none(),
+        "{n} messages, {:?} {:?}",
+        r.damage,
+        r.stopped
+    );
+    assert_eq!(std::fs::read(dir.join("long.mcap")).unwrap(), log);
+    std::fs::remove_dir_all(&dir).unwrap();
 }
