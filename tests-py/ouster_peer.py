@@ -6,7 +6,8 @@
                                         OUT.json (per frame: FieldDigest hashes) and
                                         OUT.<i>.<frame>.xyz (float64 h x w x 3, metres,
                                         staggered, ouster-sdk's XYZLut) for os_sensor
-                                        and os_lidar.
+                                        and os_lidar, and OUT.<i>.range_destaggered (uint32
+                                        h x w, ouster-sdk's destagger).
   ouster_peer.py meta VARIANT BASE OUT  write the metadata variant VARIANT of BASE (the shared
                                         crc_test.json) as OUT.meta.json
   ouster_peer.py send VARIANT BASE PORT OUT
@@ -60,6 +61,8 @@ def cmd_frames(meta, path, out):
     result = []
     for i, f in enumerate(frames(info, path)):
         result.append(FieldDigest.from_frame(f).hashes)
+        np.ascontiguousarray(core.destagger(info, f.field("RANGE")), dtype=np.uint32).tofile(
+            f"{out}.{i}.range_destaggered")
         for name, lut in luts.items():
             xyz = np.ascontiguousarray(lut(f.field("RANGE")), dtype=np.float64)
             xyz.tofile(f"{out}.{i}.{name}.xyz")

@@ -8,11 +8,12 @@
 mod ouster_util;
 use ouster_util::*;
 use std::collections::HashMap;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use subtrack_perception::lidar::FilterParams;
+use subtrack_perception::lidar::{FilterParams, LidarDetector, LidarParams, Threshold};
 use subtrack_perception::ouster::{
     Assembler, Frame, PointFrame, ReflectorFilter, ReflectorScan, SensorMetadata, XyzLut,
+    frame_to_cloud,
 };
 
 /// Runs the peer on a capture; gives its frame digests and the prefix of its XYZ files.
@@ -89,9 +90,9 @@ fn check_reflectors(
         let expected = (0..frame.range.len())
             .filter(|&i| {
                 let r = frame.range[i];
-                f32::from(frame.reflectivity[i]) >= 30.0
-                    && r >= filter.min_range_mm
-                    && r <= filter.max_range_mm
+                // The PointCloud2 filter's rule: range field (mm) × 0.001 in f32.
+                let m = r as f32 * 0.001;
+                f32::from(frame.reflectivity[i]) >= 30.0 && r > 0 && (0.3..=30.0).contains(&m)
             })
             .count();
         assert_eq!(scan.kept.len(), expected);
@@ -108,6 +109,76 @@ fn check_reflectors(
                 k.p
             );
         }
+    }
+}
+
+/// The recording cloud is ouster-ros's layout destaggered as ouster-sdk destaggers, and
+/// the unchanged `PointCloud2` detector finds in it the clusters the decode-time path
+/// finds.
+fn check_cloud(
+    meta: &SensorMetadata,
+    payloads: &[Vec<u8>],
+    frame: &Frame,
+    prefix: &Path,
+    i: usize,
+) {
+    let lut = XyzLut::new(meta, PointFrame::Sensor);
+    let cloud = frame_to_cloud(frame, meta, &lut, PointFrame::Sensor, 0);
+    assert_eq!(
+        (cloud.height as usize, cloud.width as usize),
+        (frame.height, frame.width)
+    );
+    assert_eq!(cloud.header.frame_id, "os_sensor");
+    let sdk: Vec<u32> = std::fs::read(format!("{}.{i}.range_destaggered", prefix.display()))
+        .unwrap()
+        .chunks_exact(4)
+        .map(|c| u32::from_le_bytes(c.try_into().unwrap()))
+        .collect();
+    for (k, point) in cloud.data.chunks_exact(48).enumerate() {
+        assert_eq!(
+            u32::from_le_bytes(point[32..36].try_into().unwrap()),
+            sdk[k],
+            "point {k}"
+        );
+    }
+    if i > 0 {
+        return;
+    }
+    let params = LidarParams {
+        filter: FilterParams {
+            threshold: Threshold::Fixed(30.0),
+            ..FilterParams::default()
+        },
+        ..LidarParams::default()
+    };
+    let mut from_cloud = LidarDetector::new(params.clone());
+    let a = from_cloud.detect(&cloud, 0).unwrap().clone();
+    let filter = ReflectorFilter::from_params(&params.filter).unwrap();
+    let mut asm = Assembler::for_sensor(meta, ReflectorScan::new(Arc::new(lut), filter));
+    let mut live = LidarDetector::new(params);
+    let mut b = None;
+    for p in payloads {
+        asm.push(p, |s, _| {
+            b.get_or_insert_with(|| live.detect_kept(&s.kept, s.stats, s.threshold(), 0).clone());
+        });
+    }
+    asm.flush(|s, _| {
+        b.get_or_insert_with(|| live.detect_kept(&s.kept, s.stats, s.threshold(), 0).clone());
+    });
+    let b = b.unwrap();
+    assert_eq!(a.stats.kept, b.stats.kept);
+    assert_eq!(a.clusters.len(), b.clusters.len());
+    let key =
+        |c: &subtrack_perception::lidar::Cluster| (c.centroid.points, (c.centroid.x * 1e3) as i64);
+    let (mut ca, mut cb) = (a.clusters.clone(), b.clusters.clone());
+    ca.sort_by_key(key);
+    cb.sort_by_key(key);
+    for (x, y) in ca.iter().zip(&cb) {
+        assert_eq!(x.centroid.points, y.centroid.points);
+        assert!(
+            (x.centroid.x - y.centroid.x).abs() < 1e-4
+                && (x.centroid.z - y.centroid.z).abs() < 1e-4
+        );
     }
 }
 
@@ -144,6 +215,9 @@ fn check(meta_name: &str, pcap: &str) {
                 sdk_sensor.push(sdk);
             }
         }
+    }
+    for (i, (frame, _)) in frames.iter().enumerate() {
+        check_cloud(&meta, &payloads, frame, &prefix, i);
     }
     let only_frames: Vec<Frame> = frames.into_iter().map(|f| f.0).collect();
     check_reflectors(&meta, &payloads, &only_frames, &sdk_sensor);

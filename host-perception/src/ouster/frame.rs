@@ -8,7 +8,7 @@
 
 use super::packet::{Checks, Column, CrcCheck, Packet, PacketError, PacketFormat};
 
-/// What consumes the columns of a frame: the full [`Frame`] (all fields, for
+/// What consumes the columns of a frame: the full [`super::Frame`] (all fields, for
 /// recording and exact tests) or [`super::ReflectorScan`] (only bright returns, for the
 /// live detector).
 pub trait FrameSink {

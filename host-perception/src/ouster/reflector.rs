@@ -23,10 +23,21 @@ pub enum ReflectorError {
 pub struct ReflectorFilter {
     /// Keep pixels whose reflectivity is at least this.
     pub threshold: f32,
-    /// Nearest range kept, mm.
-    pub min_range_mm: u32,
-    /// Farthest range kept, mm.
-    pub max_range_mm: u32,
+    /// Nearest range kept, metres.
+    pub min_range: f32,
+    /// Farthest range kept, metres.
+    pub max_range: f32,
+}
+
+impl ReflectorFilter {
+    /// Whether a range (mm) is inside the kept interval, computed in f32 metres exactly
+    /// as the `PointCloud2` filter computes it from ouster-ros's `range` field, so both
+    /// paths keep the same points at the interval's ends.
+    #[inline]
+    pub fn in_range(&self, range_mm: u32) -> bool {
+        let r = range_mm as f32 * 0.001;
+        !(r < self.min_range || r > self.max_range)
+    }
 }
 
 impl ReflectorFilter {
@@ -40,17 +51,10 @@ impl ReflectorFilter {
             Threshold::Fixed(t) => t,
             Threshold::Adaptive { floor, .. } => floor,
         };
-        let mm = |m: f32| {
-            (f64::from(m.max(0.0)) * 1000.0)
-                .ceil()
-                .min(f64::from(u32::MAX)) as u32
-        };
         Ok(Self {
             threshold,
-            min_range_mm: mm(p.min_range),
-            max_range_mm: (f64::from(p.max_range.max(0.0)) * 1000.0)
-                .floor()
-                .min(f64::from(u32::MAX)) as u32,
+            min_range: p.min_range,
+            max_range: p.max_range,
         })
     }
 }
@@ -116,7 +120,7 @@ impl FrameSink for ReflectorScan {
         let dim = col.bright_returns(min, |u, range| {
             if range == 0 {
                 stats.zero_range += 1;
-            } else if range < f.min_range_mm || range > f.max_range_mm {
+            } else if !f.in_range(range) {
                 stats.out_of_range += 1;
             } else {
                 stats.kept += 1;
