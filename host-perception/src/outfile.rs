@@ -124,7 +124,7 @@ impl OutputFile {
             .create_new(true)
             .open(&tmp)
             .map_err(|source| OutFileError::Io {
-                path: tmp.display().to_string(),
+                path: format!("a temporary file beside {}", target.display()),
                 source,
             })?;
         Ok(Self {
