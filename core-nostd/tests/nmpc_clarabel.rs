@@ -325,8 +325,13 @@ fn random_general_qps_agree_with_clarabel() {
 #[test]
 fn nmpc_linearisations_agree_with_clarabel() {
     const N: usize = 40;
+    // One QP per solve, from the held input when cold: the linearisations of the
+    // real-time scheme (a cold solve's multi-start would pick other points).
     let params = NmpcParams {
         max_sqp_iterations: 1,
+        cold_sqp_iterations: 1,
+        cold_starts: 1,
+        probe_iterations: 1,
         ..NmpcParams::default()
     };
     let mut rng = Rng(0x5eed_0000_2222_0002);
@@ -369,9 +374,10 @@ fn nmpc_linearisations_agree_with_clarabel() {
             },
             standoff: 1.5,
         };
-        nmpc.solve(&pose, u, &target).unwrap();
-        // The OCP's QPs; a restoration QP (no tracking cost: nearly an LP) is not one.
-        if nmpc.last_qp_restores() {
+        let sol = nmpc.solve(&pose, u, &target).unwrap();
+        // The real-time scheme's QPs: a solve that went on to the restoration phase
+        // (whose QPs have no tracking cost: nearly LPs) is not compared.
+        if sol.sqp_iterations > 1 || nmpc.last_qp_restores() {
             restoration += 1;
             continue;
         }
@@ -409,7 +415,7 @@ fn nmpc_linearisations_agree_with_clarabel() {
         person.advance(if i < 200 { 0.75 } else { 0.0 }, 1.0, turn, 0.05);
     }
     tally.check("NMPC linearisations (random and scripted)");
-    println!("random cases whose last QP was a restoration QP (not compared): {restoration}");
+    println!("random cases that went on to the restoration phase (not compared): {restoration}");
     println!(
         "most ADMM iterations in one case: {}",
         ITERATIONS.load(std::sync::atomic::Ordering::Relaxed)

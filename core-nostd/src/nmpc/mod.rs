@@ -29,6 +29,9 @@ use model::{InputVec, StateVec, cst, step, step_jacobians};
 use qp::{Admm, LinearQp, QpSettings};
 use sqp::{Phase, RESTORE_RATE_SCALE, SqpEnd};
 
+/// How much stiffer the exact penalty is when the SQP resumes from a restored plan.
+const RETRACK_PENALTY_SCALE: f32 = 1.0;
+
 /// The default horizon: 40 steps of 50 ms, 2 s.
 pub const DEFAULT_HORIZON: usize = 40;
 
@@ -79,6 +82,12 @@ pub struct NmpcParams {
     /// Most SQP iterations of a cold solve (no warm start: acquisition, after a loss or
     /// a [`Nmpc::reset`]), which iterates until converged or this cap (default 30).
     pub cold_sqp_iterations: u32,
+    /// Starting plans a cold solve tries (default 8, at most 8): the best-scoring of
+    /// 20 fixed plans and the held previous input, each given `probe_iterations`; 1 is
+    /// the held previous input alone.
+    pub cold_starts: u32,
+    /// SQP iterations each start of a cold solve gets before the best goes on (default 2).
+    pub probe_iterations: u32,
     /// Trial radii of a cold solve's restoration phase, the bisection that looks for
     /// the plan of greatest least distance when the standoff is not kept (default 8).
     pub restore_trials: u32,
@@ -111,6 +120,8 @@ impl Default for NmpcParams {
             goal_follows_person: true,
             max_sqp_iterations: 1,
             cold_sqp_iterations: 30,
+            cold_starts: 8,
+            probe_iterations: 2,
             restore_trials: 8,
             restore_iterations: 4,
             sqp_tolerance: 1e-3,
@@ -167,6 +178,12 @@ impl NmpcParams {
         }
         if self.cold_sqp_iterations == 0 || self.cold_sqp_iterations > 200 {
             return Err(CoreError::InvalidParameter("cold_sqp_iterations"));
+        }
+        if self.cold_starts == 0 || self.cold_starts as usize > sqp::MAX_STARTS {
+            return Err(CoreError::InvalidParameter("cold_starts"));
+        }
+        if self.probe_iterations == 0 || self.probe_iterations > self.cold_sqp_iterations {
+            return Err(CoreError::InvalidParameter("probe_iterations"));
         }
         if self.restore_trials == 0 || self.restore_trials > 30 {
             return Err(CoreError::InvalidParameter("restore_trials"));
@@ -403,6 +420,27 @@ impl<T: RealField + Copy, const N: usize> Nmpc<T, N> {
         self.admm.reset_multipliers();
     }
 
+    /// Sets the warm start: `plan` is taken as the previous cycle's planned inputs (as a
+    /// [`Solution::inputs`]), so the next solve shifts it one step and takes the warm,
+    /// real-time path. `Err(InvalidParameter("warm start length"))` unless it has `N`
+    /// inputs, `Err(NonFinite("warm start"))` for a non-finite one.
+    pub fn set_warm_start(&mut self, plan: &[Twist<f32>]) -> Result<(), CoreError> {
+        if plan.len() != N {
+            return Err(CoreError::InvalidParameter("warm start length"));
+        }
+        let mut w = [InputVec::zeros(); N];
+        for (k, u) in plan.iter().enumerate() {
+            if !(u.v.is_finite() && u.omega.is_finite()) {
+                return Err(CoreError::NonFinite("warm start"));
+            }
+            w[k] = InputVec::new(cst(u.v), cst(u.omega));
+        }
+        self.warm = Some(w);
+        self.restoring = None;
+        self.admm.reset_multipliers();
+        Ok(())
+    }
+
     /// The QP of the last SQP iteration (for inspection and for cross-checks).
     pub fn last_qp(&self) -> &LinearQp<T, N> {
         &self.qp
@@ -606,10 +644,11 @@ impl<T: RealField + Copy, const N: usize> Nmpc<T, N> {
         } else {
             p.max_sqp_iterations
         };
-        if cold {
-            self.seed_plan(Phase::Track);
-        }
-        let run = self.sqp(Phase::Track, cap);
+        let run = if cold {
+            self.multi_start(p.cold_starts as usize, p.probe_iterations, cap)
+        } else {
+            self.sqp(Phase::Track, cap)
+        };
         let (mut sqp_it, mut qp_it) = (run.iterations, run.qp_iterations);
         if run.end == SqpEnd::NumericalError || !self.plan_is_finite() {
             self.fallback();
@@ -642,7 +681,7 @@ impl<T: RealField + Copy, const N: usize> Nmpc<T, N> {
         if best >= self.radius - tol && cold {
             // A plan keeps the radius: optimise from it with a stiffer penalty, and keep
             // the restored plan if the optimum found still intrudes.
-            self.penalty *= cst(10.0);
+            self.penalty *= cst(RETRACK_PENALTY_SCALE);
             let run = self.sqp(Phase::Track, cap);
             (sqp_it, qp_it) = (sqp_it + run.iterations, qp_it + run.qp_iterations);
             status = Self::status_of(run.end);

@@ -51,6 +51,10 @@ pub(super) struct SqpRun {
 const LINE_SEARCH_STEPS: u32 = 8;
 /// Armijo's sufficient-decrease fraction of the QP model's predicted decrease.
 const ARMIJO: f32 = 1e-4;
+/// Number of fixed starting plans (4 speeds × 5 turn rates).
+const SEEDS: usize = 20;
+/// Most starts of a cold solve's multi-start.
+pub(super) const MAX_STARTS: usize = 8;
 /// Scale of the rate weights in the restoration QP (small: distance comes first).
 pub(super) const RESTORE_RATE_SCALE: f32 = 0.05;
 
@@ -176,52 +180,129 @@ impl<T: RealField + Copy, const N: usize> Nmpc<T, N> {
         None
     }
 
-    /// Replaces the plan by the best of a few fixed starting plans (each input ramped at
-    /// the rate limits towards a constant target: hold, stop, reverse, full speed, and
-    /// turning either way while driving, reversing or standing) when one scores better:
-    /// lower merit for the tracking phase, greater least distance for the restoration.
-    /// A cold start's cheap multi-start: rollouts only, no QP.
-    pub(super) fn seed_plan(&mut self, phase: Phase<T>) {
-        let p = self.params;
-        let score = |s: &Self| match phase {
-            Phase::Track => s.merit(phase),
-            Phase::Restore { .. } => -s.min_distance(),
-        };
+    /// Sets the plan to fixed starting plan `i` of [`SEEDS`]: each input ramped at the
+    /// rate limits towards a constant target (reverse, stop, half or full speed, each
+    /// with full or half turn either way or none), made admissible and rolled out.
+    fn seed(&mut self, i: usize) {
         let (lo, hi, rate) = self.input_bounds();
-        let (wm, half): (T, T) = (cst(p.omega_max * 0.8), cst(0.5));
-        let targets = [
-            (T::zero(), T::zero()),
-            (lo[0], T::zero()),
-            (hi[0], T::zero()),
-            (hi[0] * half, wm),
-            (hi[0] * half, -wm),
-            (lo[0], wm),
-            (lo[0], -wm),
-            (T::zero(), hi[1]),
-            (T::zero(), lo[1]),
-        ];
-        self.ubest = self.ubar;
-        let mut best = score(self);
+        let half: T = cst(0.5);
+        let speeds = [lo[0], T::zero(), hi[0] * half, hi[0]];
+        let turns = [lo[1], lo[1] * half, T::zero(), hi[1] * half, hi[1]];
+        let (v_goal, w_goal) = (speeds[i % 4], turns[(i / 4) % 5]);
         let (a0, z0) = (self.a0, self.z0);
-        for (v_goal, w_goal) in targets {
-            let mut prev = a0;
-            for k in 0..N {
-                let v = super::clampt(v_goal, prev[0] - rate[0], prev[0] + rate[0]);
-                let w = super::clampt(w_goal, prev[1] - rate[1], prev[1] + rate[1]);
-                self.ubar[k] = InputVec::new(v, w);
-                prev = self.ubar[k];
-            }
-            self.make_admissible(&a0);
-            self.rollout(&z0);
-            let s = score(self);
-            if s < best {
-                best = s;
+        let mut prev = a0;
+        for k in 0..N {
+            let v = super::clampt(v_goal, prev[0] - rate[0], prev[0] + rate[0]);
+            let w = super::clampt(w_goal, prev[1] - rate[1], prev[1] + rate[1]);
+            self.ubar[k] = InputVec::new(v, w);
+            prev = self.ubar[k];
+        }
+        self.make_admissible(&a0);
+        self.rollout(&z0);
+    }
+
+    /// The score of the current plan for picking starts: the merit for the tracking
+    /// phase, the negated least distance for the restoration.
+    fn score(&self, phase: Phase<T>) -> T {
+        match phase {
+            Phase::Track => self.merit(phase),
+            Phase::Restore { .. } => -self.min_distance(),
+        }
+    }
+
+    /// Replaces the plan by the best-scoring of the current plan and the [`SEEDS`]
+    /// starting plans (rollouts only, no QP).
+    pub(super) fn seed_plan(&mut self, phase: Phase<T>) {
+        let mut best = (self.score(phase), SEEDS);
+        self.ubest = self.ubar;
+        for i in 0..SEEDS {
+            self.seed(i);
+            let s = self.score(phase);
+            if s < best.0 {
+                best = (s, i);
                 self.ubest = self.ubar;
             }
         }
         self.ubar = self.ubest;
+        let (a0, z0) = (self.a0, self.z0);
         self.make_admissible(&a0);
         self.rollout(&z0);
+    }
+
+    /// A cold solve's multi-start: the `starts` best-scoring starting plans (the held
+    /// previous input among them) each get `probe` SQP iterations; the SQP then goes on
+    /// from the best result up to `cap` iterations in all. Returns the whole run. One
+    /// start is the held previous input alone.
+    pub(super) fn multi_start(&mut self, starts: usize, probe: u32, cap: u32) -> SqpRun {
+        let phase = Phase::Track;
+        // The `starts` best seeds by score (index SEEDS is the held input); few, so an
+        // insertion into a short sorted list.
+        let mut top = [(T::zero(), SEEDS); MAX_STARTS];
+        let starts = starts.clamp(1, MAX_STARTS);
+        if starts == 1 {
+            return self.sqp(phase, cap);
+        }
+        let hold = self.ubar;
+        let mut filled = 0;
+        for i in 0..=SEEDS {
+            if i < SEEDS {
+                self.seed(i);
+            } else {
+                self.ubar = hold;
+                let (a0, z0) = (self.a0, self.z0);
+                self.make_admissible(&a0);
+                self.rollout(&z0);
+            }
+            let s = self.score(phase);
+            let mut j = filled.min(starts);
+            while j > 0 && s < top[j - 1].0 {
+                if j < starts {
+                    top[j] = top[j - 1];
+                }
+                j -= 1;
+            }
+            if j < starts {
+                top[j] = (s, i);
+                filled = (filled + 1).min(starts);
+            }
+        }
+        let mut total = SqpRun {
+            iterations: 0,
+            qp_iterations: 0,
+            end: SqpEnd::Capped,
+        };
+        let mut best = (cst::<T>(f32::INFINITY), SqpEnd::Capped);
+        for &(_, i) in &top[..filled] {
+            if i < SEEDS {
+                self.seed(i);
+            } else {
+                self.ubar = hold;
+                let (a0, z0) = (self.a0, self.z0);
+                self.make_admissible(&a0);
+                self.rollout(&z0);
+            }
+            self.admm.reset_multipliers();
+            let run = self.sqp(phase, probe);
+            total.iterations += run.iterations;
+            total.qp_iterations += run.qp_iterations;
+            let m = self.merit(phase);
+            if run.end != SqpEnd::NumericalError && m < best.0 {
+                best = (m, run.end);
+                self.ubest = self.ubar;
+            }
+        }
+        self.ubar = self.ubest;
+        let (a0, z0) = (self.a0, self.z0);
+        self.make_admissible(&a0);
+        self.rollout(&z0);
+        total.end = best.1;
+        if best.1 == SqpEnd::Capped && total.iterations < cap {
+            let run = self.sqp(phase, cap - total.iterations);
+            total.iterations += run.iterations;
+            total.qp_iterations += run.qp_iterations;
+            total.end = run.end;
+        }
+        total
     }
 
     /// The least distance from the plan to the predicted person (∞ without one).
