@@ -8,9 +8,9 @@
 //! pixel of a reflector pulses once per window whatever its sweep phase, so a reflector
 //! is never cut in two by a window boundary.
 
-use super::cluster::{ClusterConfig, ClusterStats, Clusterer, EventCluster};
-use super::filter::{ConfigError, FilterConfig, Limits, Pixel, check_geometry};
-use super::{Event, EventSink, Geometry};
+use super::cluster::{ClusterConfig, ClusterStats, Clusterer, EventCluster, PixelStates};
+use super::filter::{ConfigError, FilterConfig, Half, Limits, STAMPS, check_geometry};
+use super::{Event, EventSink, Geometry, Run};
 
 /// Events a [`DetectorSink`] holds back to process together.
 pub const BATCH: usize = 128;
@@ -64,12 +64,20 @@ pub struct DetectorStats {
     pub clusters: ClusterStats,
 }
 
-/// Frequency filter + clustering, fed event by event.
+/// Frequency filter + clustering, fed event by event or run by run.
+///
+/// The filter's state is two planes of 8-byte [`Half`]s, one per polarity (OFF then ON),
+/// each in row-major pixel order: an event touches one entry, and the up to 12 events of
+/// an EVT 3.0 vector (one row, time and polarity) touch at most 96 neighbouring bytes.
+/// It gives the same windows as [`reference::Detector`](super::reference::Detector),
+/// bit for bit.
 #[derive(Debug, Clone)]
 pub struct Detector {
     width: usize,
     height: usize,
-    px: Vec<Pixel>,
+    /// Pixels per plane.
+    plane: usize,
+    st: Vec<Half>,
     active: Vec<u32>,
     limits: Limits,
     clusterer: Clusterer,
@@ -81,6 +89,44 @@ pub struct Detector {
     stamp: u8,
     win_events: u64,
     stats: DetectorStats,
+}
+
+/// The two planes as the clustering reads them in the window with `stamp`.
+struct View<'a> {
+    st: &'a [Half],
+    plane: usize,
+    stamp: u8,
+    limits: &'a Limits,
+}
+
+impl View<'_> {
+    #[inline]
+    fn halves(&self, i: usize) -> Option<(&Half, &Half)> {
+        Some((self.st.get(i)?, self.st.get(i + self.plane)?))
+    }
+}
+
+impl PixelStates for View<'_> {
+    fn usable(&self, i: usize) -> bool {
+        i < self.plane
+            && self.halves(i).is_some_and(|(off, on)| {
+                (off.listed(self.stamp) || on.listed(self.stamp))
+                    && Half::locked_period(off, on, self.limits) != 0
+            })
+    }
+    fn locked_period(&self, i: usize) -> u32 {
+        self.halves(i)
+            .map_or(0, |(off, on)| Half::locked_period(off, on, self.limits))
+    }
+    fn count(&self, i: usize) -> u32 {
+        self.halves(i).map_or(0, |(off, on)| {
+            (off.count(self.stamp) + on.count(self.stamp)).min(255)
+        })
+    }
+    fn pulses(&self, i: usize) -> [u32; 2] {
+        self.halves(i)
+            .map_or([0; 2], |(off, on)| [off.pulse, on.pulse])
+    }
 }
 
 impl Detector {
@@ -98,7 +144,8 @@ impl Detector {
         Ok(Self {
             width: usize::from(cfg.geometry.width),
             height: usize::from(cfg.geometry.height),
-            px: vec![Pixel::default(); n],
+            plane: n,
+            st: vec![Half::default(); 2 * n],
             active: Vec::with_capacity(n),
             limits,
             clusterer: Clusterer::new(cfg.geometry.width, cfg.geometry.height, &cfg.cluster),
@@ -132,26 +179,87 @@ impl Detector {
         if x >= self.width || y >= self.height {
             return;
         }
-        let idx = y * self.width + x;
-        let Some(p) = self.px.get_mut(idx) else {
+        self.win_events += 1;
+        self.update(y * self.width + x, usize::from(e.p & 1), e.t as u32);
+    }
+
+    /// One event of polarity `q` at pixel `idx` (inside the sensor) and time `t`.
+    #[inline(always)]
+    fn update(&mut self, idx: usize, q: usize, t: u32) {
+        let k = idx + q * self.plane;
+        let Some(h) = self.st.get_mut(k) else {
             return;
         };
-        self.win_events += 1;
-        if p.stamp != self.stamp {
-            p.stamp = self.stamp;
-            p.count = 0;
-            p.listed = 0;
+        if h.step(t, self.stamp, &self.limits) {
+            self.list(idx, k);
         }
-        p.count = p.count.saturating_add(1);
-        if p.update(usize::from(e.p & 1), e.t as u32, &self.limits) && p.listed == 0 {
-            p.listed = 1;
+    }
+
+    /// The entry `k` of pixel `idx` has just locked in this window: lists the pixel
+    /// unless its other polarity already did.
+    #[inline(never)]
+    fn list(&mut self, idx: usize, k: usize) {
+        let other = if k >= self.plane {
+            idx
+        } else {
+            idx + self.plane
+        };
+        let listed = self.st.get(other).is_some_and(|o| o.listed(self.stamp));
+        if let Some(h) = self.st.get_mut(k) {
+            h.set_listed();
+        }
+        if !listed {
             self.active.push(idx as u32);
         }
     }
 
-    /// Takes a slice of events, [`BATCH`] at a time: first touching every event's pixel
-    /// (independent loads the processor overlaps, so the pixel array's cache misses are
-    /// paid in parallel), then updating them in order.
+    /// Takes runs of events (see [`Run`]) in stream order: first touching each run's
+    /// entry (independent loads the processor overlaps, so their cache misses are paid in
+    /// parallel), then updating them in order, the events of one run together.
+    pub fn push_runs<F: FnMut(&Window<'_>)>(&mut self, runs: &[Run], on_window: &mut F) {
+        let mut acc = 0u32;
+        for r in runs {
+            let k = usize::from(r.y) * self.width
+                + usize::from(r.x)
+                + usize::from(r.p & 1) * self.plane;
+            acc ^= self.st.get(k).map_or(0, |h| h.pulse);
+        }
+        core::hint::black_box(acc);
+        for r in runs {
+            if r.t >= self.t_end {
+                self.advance(r.t, on_window);
+            }
+            let (x, y) = (usize::from(r.x), usize::from(r.y));
+            let m = u32::from(r.mask);
+            let top = x + 31 - (m | 1).leading_zeros() as usize;
+            if y >= self.height || top >= self.width {
+                // Partly outside the sensor (never from a decoder): event by event.
+                let mut m = u32::from(r.mask);
+                while m != 0 {
+                    let x = r.x.wrapping_add(m.trailing_zeros() as u16);
+                    let e = Event {
+                        t: r.t,
+                        x,
+                        y: r.y,
+                        p: r.p,
+                    };
+                    self.push(e, on_window);
+                    m &= m - 1;
+                }
+                continue;
+            }
+            self.win_events += u64::from(m.count_ones());
+            let (base, q, t) = (y * self.width + x, usize::from(r.p & 1), r.t as u32);
+            let mut m = m;
+            while m != 0 {
+                self.update(base + m.trailing_zeros() as usize, q, t);
+                m &= m - 1;
+            }
+        }
+    }
+
+    /// Takes a slice of events, [`BATCH`] at a time: first touching every event's entry,
+    /// then updating them in order.
     pub fn push_slice<F: FnMut(&Window<'_>)>(&mut self, events: &[Event], mut on_window: F) {
         for batch in events.chunks(BATCH) {
             self.touch(batch);
@@ -161,13 +269,15 @@ impl Detector {
         }
     }
 
-    /// Reads the state of each event's pixel, to bring it into the cache.
+    /// Reads the state of each event's entry, to bring it into the cache.
     #[inline(always)]
     fn touch(&self, batch: &[Event]) {
-        let mut acc = 0u8;
+        let mut acc = 0u32;
         for e in batch {
-            let idx = usize::from(e.y) * self.width + usize::from(e.x);
-            acc ^= self.px.get(idx).map_or(0, |p| p.stamp);
+            let k = usize::from(e.y) * self.width
+                + usize::from(e.x)
+                + usize::from(e.p & 1) * self.plane;
+            acc ^= self.st.get(k).map_or(0, |h| h.pulse);
         }
         core::hint::black_box(acc);
     }
@@ -183,7 +293,8 @@ impl Detector {
 
     /// An [`EventSink`] that feeds this detector, so a decoder can drive it directly.
     /// It holds up to [`BATCH`] events back (see [`Detector::push_slice`]); they are
-    /// pushed when it is dropped or [`DetectorSink::flush`]ed.
+    /// pushed when it is dropped or [`DetectorSink::flush`]ed. Runs are taken whole
+    /// ([`Detector::push_runs`]).
     pub fn sink<F: FnMut(&Window<'_>)>(&mut self, on_window: F) -> DetectorSink<'_, F> {
         DetectorSink {
             det: self,
@@ -205,8 +316,9 @@ impl Detector {
     }
 
     fn close<F: FnMut(&Window<'_>)>(&mut self, on_window: &mut F) {
-        let view = super::reference::View {
-            px: &self.px,
+        let view = View {
+            st: &self.st,
+            plane: self.plane,
             stamp: self.stamp,
             limits: &self.limits,
         };
@@ -222,10 +334,10 @@ impl Detector {
         self.active.clear();
         self.stats.events += self.win_events;
         self.win_events = 0;
-        // Stamps cycle through 1..=255; before one is reused, no pixel may still hold it.
-        if self.stamp == u8::MAX {
-            for p in &mut self.px {
-                p.stamp = 0;
+        // Stamps cycle through 1..STAMPS; before one is reused, no entry may still hold it.
+        if self.stamp + 1 == STAMPS {
+            for h in &mut self.st {
+                h.clear_stamp();
             }
             self.stamp = 1;
         } else {
@@ -267,6 +379,13 @@ impl<F: FnMut(&Window<'_>)> EventSink for DetectorSink<'_, F> {
         if self.len == BATCH {
             self.flush();
         }
+    }
+    #[inline(always)]
+    fn runs(&mut self, rs: &[Run]) {
+        if self.len > 0 {
+            self.flush();
+        }
+        self.det.push_runs(rs, &mut self.on_window);
     }
 }
 

@@ -26,14 +26,15 @@
 //! dropped, as the camera vendor's own decoder does.
 
 use super::{
-    DecodeError, DecodeErrorKind, DecodeStats, Event, EventSink, Format, Geometry, Trigger, settle,
+    DecodeError, DecodeErrorKind, DecodeStats, Event, EventSink, Format, Geometry, Run, Trigger,
+    settle,
 };
 
 /// Words per block of the fast path.
 pub const BLOCK: usize = 32;
-/// Event buffer of one block: a power of two above 12 events per word.
-const BUF: usize = 512;
-const _: () = assert!(BLOCK * 12 <= BUF && BUF.is_power_of_two());
+/// Runs held back before they go to the sink: several blocks' worth, so that a consumer
+/// can overlap the cache misses of many pixels.
+const RUNS: usize = 8 * BLOCK;
 
 /// A `TIME_HIGH` this many steps below the previous one is a wrap of the time base.
 pub const WRAP_THRESHOLD: u32 = 2048;
@@ -181,28 +182,42 @@ impl Decoder {
 
     /// Decodes whole words (`words.len()` is even): blocks of [`BLOCK`] words through the
     /// fast path, any block it declines (a fault, a trigger, no time yet) and the tail
-    /// through the exact word-by-word path.
+    /// through the exact word-by-word path. The fast path's runs go to the sink up to
+    /// [`RUNS`] at a time, always before anything the exact path hands over.
     #[inline(always)]
     fn run<S: EventSink>(&mut self, words: &[u8], sink: &mut S) -> Result<(), DecodeError> {
-        let mut buf = [Event::default(); BUF];
+        let mut buf = [Run::default(); RUNS];
+        let mut n = 0;
         let mut blocks = words.chunks_exact(2 * BLOCK);
         for blk in &mut blocks {
-            match self.fast_block(blk, &mut buf) {
-                Some(n) => sink.events(&buf[..n]),
-                None => self.run_exact(blk, sink)?,
+            if n + BLOCK > RUNS {
+                sink.runs(&buf[..n]);
+                n = 0;
+            }
+            let out = buf[n..]
+                .first_chunk_mut::<BLOCK>()
+                .and_then(|out| self.fast_block(blk, out));
+            match out {
+                Some(k) => n += k,
+                None => {
+                    sink.runs(&buf[..n]);
+                    n = 0;
+                    self.run_exact(blk, sink)?;
+                }
             }
         }
+        sink.runs(&buf[..n]);
         self.run_exact(blocks.remainder(), sink)
     }
 
-    /// The fast path over one block of [`BLOCK`] words: the common words (`ADDR_Y`,
-    /// `ADDR_X`, `TIME_LOW`, `TIME_HIGH`, `VECT_BASE_X`, `OTHERS`, `CONTINUED`) are
-    /// decoded without branches (selects, and an event written at every word but kept
-    /// only for `ADDR_X`), vectors with a loop over their set bits. Events go to `buf`.
-    /// Returns `None`, having changed nothing, if the block holds anything else (a fault,
-    /// a trigger, an unknown word) or no time is known yet: the exact path then takes it.
+    /// The fast path over one block of [`BLOCK`] words, without branches: each word is
+    /// classified by a per-type flag table, its effect on the registers applied with
+    /// selects, and a [`Run`] written at every word but kept only for `ADDR_X` and
+    /// non-empty vectors. Returns the runs kept in `out`, or `None`, having changed
+    /// nothing, if the block holds anything else (a fault, a trigger, an unknown word, a
+    /// time wrap) or no time is known yet: the exact path then takes it.
     #[inline(always)]
-    fn fast_block(&mut self, blk: &[u8], buf: &mut [Event; BUF]) -> Option<usize> {
+    fn fast_block(&mut self, blk: &[u8], out: &mut [Run; BLOCK]) -> Option<usize> {
         if !self.regs.have_time {
             return None;
         }
@@ -210,14 +225,15 @@ impl Decoder {
         let height = u32::from(self.geometry.height);
         let mut r = self.regs;
         // Per type: bit 0 ADDR_X, 1 ADDR_Y, 2 TIME_LOW, 3 TIME_HIGH, 4 VECT_BASE_X,
-        // 5 vector, 6 OTHERS, 7 CONTINUED, 8 not handled here.
-        const FLAGS: [u16; 16] = [
+        // 5 vector, 6 OTHERS, 7 CONTINUED, 8 not handled here; bits 16..31: the mask of
+        // the word's payload that is an event mask (ADDR_X: bit 0 stands for its x).
+        const FLAGS: [u32; 16] = [
             1 << 1,
             1 << 8,
             1 << 0,
             1 << 4,
-            1 << 5,
-            1 << 5,
+            1 << 5 | 0xFFF << 16,
+            1 << 5 | 0xFF << 16,
             1 << 2,
             1 << 7,
             1 << 3,
@@ -229,31 +245,44 @@ impl Decoder {
             1 << 6,
             1 << 7,
         ];
-        let (mut n, mut bad, mut others, mut continued) = (0usize, 0u32, 0u64, 0u64);
-        for c in blk.chunks_exact(2) {
+        let (mut n, mut bad, mut others, mut continued, mut events) = (0, 0u32, 0u64, 0u64, 0u32);
+        for (c, _) in blk.chunks_exact(2).zip(0..BLOCK) {
             let w = u32::from(u16::from_le_bytes([c[0], c[1]]));
-            let ty = (w >> 12) as usize;
-            let f = u32::from(FLAGS[ty & 15]);
+            let f = FLAGS[(w >> 12) as usize & 15];
             let v11 = w & 0x7FF;
-            let bit11 = ((w >> 11) & 1) as u8;
-            // ADDR_X: the candidate event is always written, and kept only for ADDR_X.
+            let bit11 = (w >> 11) & 1;
             let is_x = f & 1;
-            buf[n & (BUF - 1)] = Event {
-                t: r.t,
-                x: v11 as u16,
-                y: r.y,
-                p: bit11,
+            let is_vect = (f >> 5) & 1;
+            // The run: ADDR_X gives one event at its x, a vector its mask from the base.
+            let mask = if is_x != 0 { 1 } else { w & (f >> 16) };
+            let x = if is_x != 0 { v11 } else { r.base_x };
+            let p = if is_x != 0 {
+                bit11
+            } else {
+                u32::from(r.vect_p)
             };
-            n += is_x as usize;
-            // ADDR_Y.
-            let is_y = f & 2 != 0;
-            r.y = if is_y { v11 as u16 } else { r.y };
-            // Faults, unhandled words and time wraps send the block to the exact path.
+            if let Some(slot) = out.get_mut(n) {
+                *slot = Run {
+                    t: r.t,
+                    x: x as u16,
+                    y: r.y,
+                    mask: mask as u16,
+                    p: p as u8,
+                };
+            }
+            let keep = (is_x | is_vect) & u32::from(mask != 0);
+            n += keep as usize;
+            events += mask.count_ones() & keep.wrapping_neg();
+            // Faults, unhandled words and time wraps send the block to the exact path:
+            // an x, a y or a vector's last event outside the sensor, a backwards TIME_HIGH.
+            let is_y = (f >> 1) & 1;
             let th = w & 0xFFF;
-            bad |= (f >> 8)
-                | (is_x & u32::from(v11 >= width))
-                | (u32::from(is_y) & u32::from(v11 >= height))
+            let top = u64::from(x) + 31 - u64::from((mask | 1).leading_zeros());
+            bad |= ((f >> 8) & 1)
+                | (keep & u32::from(top >= u64::from(width)))
+                | (is_y & u32::from(v11 >= height))
                 | (((f >> 3) & 1) & u32::from(th + WRAP_THRESHOLD <= r.time_high));
+            r.y = if is_y != 0 { v11 as u16 } else { r.y };
             // TIME_LOW and TIME_HIGH.
             let is_tl = f & 4 != 0;
             let is_th = f & 8 != 0;
@@ -268,46 +297,22 @@ impl Decoder {
             } else {
                 r.t
             };
-            // VECT_BASE_X.
+            // VECT_BASE_X, and the base's step past a vector (12 or 8).
             let is_vb = f & 16 != 0;
             r.base_x = if is_vb { v11 } else { r.base_x };
-            r.vect_p = if is_vb { bit11 } else { r.vect_p };
+            r.vect_p = if is_vb { bit11 as u8 } else { r.vect_p };
+            let step = (f >> 16).count_ones() & is_vect.wrapping_neg();
+            r.base_x = r.base_x.saturating_add(step);
             // OTHERS and CONTINUED: counted.
             others += u64::from((f >> 6) & 1);
             continued += u64::from((f >> 7) & 1);
-            // Vectors.
-            if f & 32 != 0 {
-                let (mask, step) = if ty == usize::from(word::VECT_12) {
-                    (w & 0xFFF, 12)
-                } else {
-                    (w & 0xFF, 8)
-                };
-                if mask != 0 {
-                    bad |= u32::from(
-                        u64::from(r.base_x) + 31 - u64::from(mask.leading_zeros())
-                            >= u64::from(width),
-                    );
-                    let mut m = mask;
-                    while m != 0 {
-                        buf[n & (BUF - 1)] = Event {
-                            t: r.t,
-                            x: (r.base_x + m.trailing_zeros()) as u16,
-                            y: r.y,
-                            p: r.vect_p,
-                        };
-                        n += 1;
-                        m &= m - 1;
-                    }
-                }
-                r.base_x = r.base_x.saturating_add(step);
-            }
         }
         if bad != 0 {
             return None;
         }
         self.regs = r;
         let s = &mut self.stats;
-        s.events += n as u64;
+        s.events += u64::from(events);
         s.others += others;
         s.continued += continued;
         s.bytes += blk.len() as u64;

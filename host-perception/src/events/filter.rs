@@ -248,6 +248,118 @@ impl Pixel {
     }
 }
 
+/// Window stamps a [`Half`] can hold: `1..STAMPS` (0 means none).
+pub(crate) const STAMPS: u8 = 8;
+
+/// One polarity of one pixel, 8 bytes: the fast detector's state (two planes of these,
+/// one per polarity). The same rule as [`Pixel`], with the window's count and listed flag
+/// kept per polarity (the pixel's count is the sum of both, saturating at 255; it is
+/// listed when either is) and a 3-bit stamp.
+#[derive(Debug, Clone, Copy, Default)]
+#[repr(C, align(8))]
+pub(crate) struct Half {
+    /// Start of the last pulse (us, wrapping).
+    pub pulse: u32,
+    /// Last period in [`PERIOD_UNIT_US`].
+    period: u16,
+    /// Events in the stamped window (saturating).
+    count: u8,
+    /// Agreeing in-band periods in bits 3..0, listed in the stamped window in bit 4, the
+    /// window stamp in bits 7..5.
+    meta: u8,
+}
+
+const _: () = assert!(core::mem::size_of::<Half>() == 8);
+const LISTED: u8 = 0x10;
+const AGREE: u8 = 0x0F;
+
+impl Half {
+    /// Takes one event at `t` (wrapping us) in the window with `stamp`: counts it, and
+    /// applies [`Pixel::update`]'s rule. Returns true when it started a pulse that leaves
+    /// this polarity locked and the polarity is not yet listed in this window.
+    ///
+    /// Written with selects rather than branches: on noise, whether an event starts a
+    /// pulse, agrees with the last period or lies in the band is a coin toss the branch
+    /// predictor loses about half the time.
+    #[inline(always)]
+    pub fn step(&mut self, t: u32, stamp: u8, l: &Limits) -> bool {
+        // A stale stamp clears the count and the listed flag: masks, not branches.
+        // 0xFF when the stamps differ (arithmetic, so that the compiler keeps no branch).
+        let d = u16::from((self.meta >> 5) ^ stamp);
+        let stale = (((d + 0xFF) >> 8) as u8).wrapping_neg();
+        let meta = (self.meta & (AGREE | (LISTED & !stale))) | (stamp << 5);
+        let count = self.count & !stale;
+        self.count = count + u8::from(count != u8::MAX);
+        let dt = t.wrapping_sub(self.pulse);
+        let pulse = dt >= l.burst_us;
+        let per = dt / PERIOD_UNIT_US;
+        let a = u32::from(meta & AGREE);
+        let prev = u32::from(self.period);
+        let tol = (prev * l.tol_q10) >> 10;
+        let agrees = (a > 0) & (per.abs_diff(prev) <= tol);
+        // One or two pulses missed: the polarity keeps its lock and its period.
+        let missed =
+            (a > 0) & ((per.abs_diff(2 * prev) <= 2 * tol) | (per.abs_diff(3 * prev) <= 3 * tol));
+        let in_band = (per >= l.pmin) & (per <= l.pmax);
+        let next = if agrees {
+            (a + 1).min(15)
+        } else if missed {
+            a
+        } else {
+            u32::from(in_band)
+        };
+        let take = u16::from(pulse & (agrees | (!missed & in_band))).wrapping_neg();
+        self.period = (per as u16 & take) | (self.period & !take);
+        let keep = u32::from(pulse).wrapping_sub(1);
+        self.pulse = (t & !keep) | (self.pulse & keep);
+        let a = if pulse { next } else { a };
+        self.meta = (meta & !AGREE) | a as u8;
+        pulse & (a >= u32::from(l.periods)) & (meta & LISTED == 0)
+    }
+
+    /// Marks the polarity listed in its stamped window.
+    #[inline]
+    pub fn set_listed(&mut self) {
+        self.meta |= LISTED;
+    }
+
+    /// Whether it was listed in the window with `stamp`.
+    #[inline]
+    pub fn listed(&self, stamp: u8) -> bool {
+        self.meta >> 5 == stamp && self.meta & LISTED != 0
+    }
+
+    /// Its events in the window with `stamp`.
+    #[inline]
+    pub fn count(&self, stamp: u8) -> u32 {
+        if self.meta >> 5 == stamp {
+            u32::from(self.count)
+        } else {
+            0
+        }
+    }
+
+    /// Forgets the window stamp (before stamps are reused).
+    #[inline]
+    pub fn clear_stamp(&mut self) {
+        self.meta &= AGREE | LISTED;
+    }
+
+    /// The pixel's locked period from its two polarities, as [`Pixel::locked_period`].
+    #[inline]
+    pub fn locked_period(off: &Self, on: &Self, l: &Limits) -> u32 {
+        let k = u32::from(l.periods);
+        let lo = u32::from(off.meta & AGREE) >= k;
+        let hi = u32::from(on.meta & AGREE) >= k;
+        match (lo, hi) {
+            (true, true) => (u32::from(off.period) + u32::from(on.period)) / 2,
+            (true, false) => u32::from(off.period),
+            (false, true) => u32::from(on.period),
+            (false, false) => 0,
+        }
+    }
+}
+
 /// Checks a geometry for the filter's arrays.
 pub(crate) fn check_geometry(g: Geometry) -> Result<(), ConfigError> {
     if g.is_valid() {

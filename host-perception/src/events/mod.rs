@@ -43,6 +43,40 @@ pub struct Event {
     pub p: u8,
 }
 
+/// Events of one row, time and polarity, as one EVT 3.0 vector (or `ADDR_X`) word gives
+/// them: an event at `(x + i, y, t, p)` for each set bit `i` of `mask`, in increasing
+/// `i`. Decoders hand runs over so that a consumer can treat neighbouring pixels as one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Hash)]
+pub struct Run {
+    /// Timestamp in microseconds, as [`Event::t`].
+    pub t: u64,
+    /// Column of bit 0 of `mask`.
+    pub x: u16,
+    /// Row.
+    pub y: u16,
+    /// Which of the 12 columns from `x` on hold an event (bit 0: `x`); may be 0.
+    pub mask: u16,
+    /// Polarity, as [`Event::p`].
+    pub p: u8,
+}
+
+impl Run {
+    /// Hands the run's events to `sink` one by one, in stream order.
+    #[inline(always)]
+    pub fn expand<S: EventSink + ?Sized>(&self, sink: &mut S) {
+        let mut m = u32::from(self.mask);
+        while m != 0 {
+            sink.event(Event {
+                t: self.t,
+                x: self.x.wrapping_add(m.trailing_zeros() as u16),
+                y: self.y,
+                p: self.p,
+            });
+            m &= m - 1;
+        }
+    }
+}
+
 /// An external trigger edge (EVT 3.0 and EVT 2.0 `EXT_TRIGGER` words).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Hash)]
 pub struct Trigger {
@@ -134,6 +168,15 @@ pub trait EventSink {
             self.event(e);
         }
     }
+    /// Several runs of events, in stream order (the EVT 3.0 decoder hands its fast
+    /// path's output over this way); by default each run's events go to
+    /// [`EventSink::event`].
+    #[inline(always)]
+    fn runs(&mut self, rs: &[Run]) {
+        for r in rs {
+            r.expand(self);
+        }
+    }
     /// One external trigger; ignored unless overridden.
     fn trigger(&mut self, _t: Trigger) {}
 }
@@ -157,6 +200,10 @@ impl<S: EventSink + ?Sized> EventSink for &mut S {
     #[inline(always)]
     fn events(&mut self, es: &[Event]) {
         (**self).events(es);
+    }
+    #[inline(always)]
+    fn runs(&mut self, rs: &[Run]) {
+        (**self).runs(rs);
     }
     #[inline(always)]
     fn trigger(&mut self, t: Trigger) {
