@@ -1,8 +1,8 @@
 //! The one way the commands print, and how their results become exit codes.
 //!
-//! Every command writes through [`out!`]/[`outln!`] (standard output, fallible: a
+//! Every command writes through `out!`/`outln!` (standard output, fallible: a
 //! closed pipe comes back as an error for the command to stop on) and
-//! [`errln!`] (standard error, best effort: nothing is left to report a failure to).
+//! `errln!` (standard error, best effort: nothing is left to report a failure to).
 //! `main` turns the command's result into the documented exit codes with [`exit`]:
 //! a reader that went away (`| head`) ends the run quietly; a standard output closed
 //! before the start (`>&-`) is refused loudly instead of writing into nothing.
