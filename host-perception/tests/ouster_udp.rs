@@ -38,11 +38,19 @@ fn receive_while(
     let mut frames = Vec::new();
     std::thread::scope(|s| {
         s.spawn(|| {
+            // Set even when the sender panics, so the receiving loop ends.
+            struct Done<'a>(&'a AtomicBool);
+            impl Drop for Done<'_> {
+                fn drop(&mut self) {
+                    self.0.store(true, Ordering::SeqCst);
+                }
+            }
+            let _done = Done(&done);
             send(port);
-            done.store(true, Ordering::SeqCst);
         });
+        let deadline = std::time::Instant::now() + Duration::from_secs(120);
         let mut idle_after_done = 0;
-        while idle_after_done < 2 {
+        while idle_after_done < 2 && std::time::Instant::now() < deadline {
             let finished = done.load(Ordering::SeqCst);
             let r = rx.receive(|f, i| frames.push((f.clone(), *i))).unwrap();
             if finished && r.timeouts > 0 {

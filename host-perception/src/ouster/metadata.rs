@@ -260,8 +260,20 @@ impl SensorMetadata {
             l.get("lidar_intrinsics", "lidar_to_sensor_transform"),
             "lidar_to_sensor_transform",
         )?;
+        let lidar_mode = lidar_mode(&l)?;
+        if let Some(m) = lidar_mode
+            && m.columns != format.columns_per_frame
+        {
+            return Err(invalid(
+                "lidar_mode",
+                format!(
+                    "{}x{} disagrees with columns_per_frame {}",
+                    m.columns, m.hz, format.columns_per_frame
+                ),
+            ));
+        }
         Ok(Self {
-            lidar_mode: lidar_mode(&l)?,
+            lidar_mode,
             beam_altitude_angles: alt,
             beam_azimuth_angles: az,
             lidar_origin_to_beam_origin_mm: origin,
