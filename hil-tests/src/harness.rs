@@ -1295,13 +1295,22 @@ fn checks(scn: &Scenario, m: &Metrics, truth: &[TruthSample], offboard_end: bool
 /// Runs a scenario and writes `run.mcap`, `report.svg` and `metrics.json` into `dir`.
 pub fn run_to_dir(scn: &Scenario, seed: u64, dir: &Path) -> Result<RunOutcome, SimError> {
     std::fs::create_dir_all(dir).map_err(io_err("create output folder"))?;
+    // Written beside run.mcap and renamed over it when complete: a run that fails or is
+    // killed leaves the previous run.mcap as it was.
+    let out_err = |e: subtrack_perception::outfile::OutFileError| SimError::Io {
+        what: "write run.mcap".into(),
+        source: io::Error::other(e),
+    };
+    let log = subtrack_perception::outfile::OutputFile::create(&dir.join("run.mcap"), &[])
+        .map_err(out_err)?;
     let out = run(
         scn,
         &SimOptions {
             seed,
-            log: LogTarget::File(dir.join("run.mcap")),
+            log: LogTarget::File(log.temp_path().to_owned()),
         },
     )?;
+    log.commit().map_err(out_err)?;
     write_reports(scn, &out, dir)?;
     Ok(out)
 }
