@@ -635,8 +635,9 @@ fn sigint_during_replay_leaves_a_valid_output() {
         assert!(t0.elapsed() < CAP, "no output appeared");
         std::thread::sleep(Duration::from_millis(5));
     }
-    let killed = Command::new("kill")
-        .args(["-INT", &child.id().to_string()])
+    // The shell's own `kill`: no procps needed.
+    let killed = Command::new("sh")
+        .args(["-c", &format!("kill -INT {}", child.id())])
         .status()
         .unwrap();
     assert!(killed.success());
