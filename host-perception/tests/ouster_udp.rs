@@ -257,3 +257,48 @@ fn captures_replayed_over_udp() {
         assert_eq!(stats.packets_refused(), 0, "{name}: {stats:?}");
     }
 }
+
+/// Two LEGACY sensors on one port (their packets carry no ids): a receiver told its
+/// sensor's source address takes only that sensor's packet and counts the other as
+/// foreign, not as a refused packet.
+#[test]
+fn two_sensors_on_one_port_split_by_source() {
+    if data("same_ports_legacy.pcap").is_none() {
+        return;
+    }
+    let meta = metadata("same_ports_legacy.1.json");
+    let payloads = lidar_payloads("same_ports_legacy.pcap");
+    let (want, _) = decode_frames(
+        &meta,
+        payloads
+            .iter()
+            .filter(|d| d.payload.len() == 24_896)
+            .map(|d| d.payload.clone()),
+    );
+    let cfg = ReceiverConfig {
+        source: Some("127.0.0.2".parse().unwrap()),
+        ..config()
+    };
+    let asm = Assembler::for_sensor(&meta, Frame::for_sensor(&meta));
+    let mut rx = OusterReceiver::bind(&cfg, asm).unwrap();
+    let port = rx.local_addr().port();
+    // The OS0-128's packet from 127.0.0.2, the OS1-64's from 127.0.0.1.
+    let a = std::net::UdpSocket::bind("127.0.0.2:0").unwrap();
+    let b = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    for d in &payloads {
+        let from = if d.payload.len() == 24_896 { &a } else { &b };
+        from.send_to(&d.payload, ("127.0.0.1", port)).unwrap();
+    }
+    let mut frames = Vec::new();
+    while frames.is_empty() {
+        let r = rx.receive(|f, _| frames.push(f.clone())).unwrap();
+        assert!(
+            r.timeouts == 0 || !frames.is_empty(),
+            "no frame: {:?}",
+            rx.stats()
+        );
+    }
+    assert_eq!(frame_digest(&frames[0]), frame_digest(&want[0].0));
+    assert_eq!(rx.totals().foreign, 1);
+    assert_eq!((rx.stats().packets, rx.stats().packets_refused()), (1, 0));
+}
