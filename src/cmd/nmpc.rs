@@ -111,6 +111,11 @@ struct ParamsJson {
     standoff_penalty: Option<f32>,
     goal_follows_person: Option<bool>,
     max_sqp_iterations: Option<u32>,
+    cold_sqp_iterations: Option<u32>,
+    cold_starts: Option<u32>,
+    probe_iterations: Option<u32>,
+    restore_trials: Option<u32>,
+    restore_iterations: Option<u32>,
     sqp_tolerance: Option<f32>,
     qp_max_iterations: Option<u32>,
     qp_rho: Option<f32>,
@@ -140,6 +145,8 @@ struct Problem {
     standoff: f32,
     #[serde(default)]
     params: ParamsJson,
+    /// The previous cycle's planned inputs (`horizon` of them): a warm solve.
+    warm_start: Option<Vec<TwistJson>>,
 }
 
 fn default_horizon() -> usize {
@@ -222,6 +229,11 @@ fn params(p: &Problem) -> NmpcParams {
         standoff_penalty,
         goal_follows_person,
         max_sqp_iterations,
+        cold_sqp_iterations,
+        cold_starts,
+        probe_iterations,
+        restore_trials,
+        restore_iterations,
         sqp_tolerance
     );
     if let Some(v) = j.qp_max_iterations {
@@ -366,13 +378,15 @@ fn target(p: &Problem, robot: &Pose2) -> anyhow::Result<(Target, Option<Referenc
     }
 }
 
-/// Solves with horizon `H` in scalar `T`, `repeat` times from a cold start.
+/// Solves with horizon `H` in scalar `T`, `repeat` times from the same start (cold, or
+/// the warm start when given).
 fn solve<T, const H: usize>(
     params: NmpcParams,
     pose: &Pose2,
     u: Twist<f32>,
     target: &Target,
     repeat: u32,
+    warm: Option<&[Twist<f32>]>,
 ) -> anyhow::Result<(Solution<T, H>, f64)>
 where
     T: RealField + Copy + Into<f64>,
@@ -381,6 +395,10 @@ where
     let mut last = None;
     for _ in 0..repeat.max(1) {
         let mut nmpc = Nmpc::<T, H>::new(params).context("NMPC parameters")?;
+        if let Some(w) = warm {
+            nmpc.set_warm_start(w)
+                .with_context(|| format!("warm_start: {} inputs for a horizon of {H}", w.len()))?;
+        }
         let start = Instant::now();
         let sol = nmpc.solve(pose, u, target).context("NMPC inputs")?;
         best = best.min(start.elapsed().as_secs_f64() * 1e6);
@@ -454,9 +472,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         target(&problem, &pose).with_context(|| format!("in {}", args.problem.display()))?;
     let params = params(&problem);
     params.validate().context("NMPC parameters")?;
+    let warm: Option<Vec<Twist<f32>>> = problem.warm_start.as_ref().map(|w| {
+        w.iter()
+            .map(|t| Twist {
+                v: t.v,
+                omega: t.omega,
+            })
+            .collect()
+    });
     macro_rules! go {
         ($t:ty, $h:literal) => {{
-            let (sol, us) = solve::<$t, $h>(params, &pose, u, &target, args.repeat)?;
+            let (sol, us) =
+                solve::<$t, $h>(params, &pose, u, &target, args.repeat, warm.as_deref())?;
             output(&sol, us, &problem)
         }};
     }
@@ -504,11 +531,45 @@ mod tests {
             let pose = Pose2::new(p.state.x, p.state.y, p.state.yaw);
             let (target, _) = target(&p, &pose).unwrap();
             let (sol, _) =
-                solve::<f64, 40>(params(&p), &pose, Twist::default(), &target, 1).unwrap();
+                solve::<f64, 40>(params(&p), &pose, Twist::default(), &target, 1, None).unwrap();
             let out = output(&sol, 1.0, &p);
             assert_eq!(out.inputs.len(), 40);
             assert!(out.command.v.is_finite());
         }
+    }
+
+    #[test]
+    fn a_warm_start_takes_the_real_time_path() {
+        let p = parse(include_str!("../../docs/examples/nmpc_follow.json"));
+        let pose = Pose2::new(p.state.x, p.state.y, p.state.yaw);
+        let (target, _) = target(&p, &pose).unwrap();
+        let (cold, _) =
+            solve::<f64, 40>(params(&p), &pose, Twist::default(), &target, 1, None).unwrap();
+        let plan: Vec<Twist<f32>> = cold
+            .inputs
+            .iter()
+            .map(|u| Twist {
+                v: u.v as f32,
+                omega: u.omega as f32,
+            })
+            .collect();
+        let (warm, _) =
+            solve::<f64, 40>(params(&p), &pose, Twist::default(), &target, 1, Some(&plan)).unwrap();
+        assert!(cold.sqp_iterations > 1, "{}", cold.sqp_iterations);
+        assert_eq!(warm.sqp_iterations, 1);
+        let err = solve::<f64, 40>(
+            params(&p),
+            &pose,
+            Twist::default(),
+            &target,
+            1,
+            Some(&plan[1..]),
+        )
+        .unwrap_err();
+        assert!(
+            format!("{err:#}").contains("warm_start: 39 inputs"),
+            "{err:#}"
+        );
     }
 
     #[test]
