@@ -52,7 +52,7 @@ fn main() -> ExitCode {
         .map_err(anyhow::Error::from)
         .and_then(|cfg| match cli.command {
             Command::Demo(a) => cmd::demo::run(a),
-            Command::Sim(a) => cmd::sim::run(a),
+            Command::Sim(a) => cmd::sim::run(a, &cfg),
             Command::Replay(a) => cmd::replay::run(a, &cfg),
             Command::Events(c) => cmd::events::run(c, &cfg),
             Command::Lidar(c) => cmd::lidar::run(c, &cfg),

@@ -6,7 +6,10 @@ It listens on UDP (loopback only), prints ``PORT <n>`` on its first line, then:
     (``--odometry-hz``) from ``--pose`` given in subtrack's world frame (converted ENU->NED
     here, independently of the Rust code);
   * follows PX4's offboard rules: DO_SET_MODE to OFFBOARD is accepted only after setpoints
-    have streamed for ~1 s at > 2 Hz (else TEMPORARILY_REJECTED), arming likewise;
+    have streamed for ~1 s at > 2 Hz (else TEMPORARILY_REJECTED), arming likewise; as in
+    PX4's mavlink_receiver.cpp, only a SET_POSITION_TARGET_LOCAL_NED with a usable
+    position, velocity or acceleration counts (yaw or yaw rate alone is dropped; in
+    BODY_NED one ignored velocity component drops the whole velocity);
     ``--refuse-mode`` answers every mode change with that MAV_RESULT instead;
   * decodes everything the bridge sends and records message types, rates, field values
     and signature verdicts.
@@ -26,6 +29,16 @@ from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mav  # noqa: E402
 
 OFFBOARD = 6 << 16
+
+
+def usable(m):
+    """True when PX4 (mavlink_receiver.cpp, v1.14+) takes this setpoint as offboard input."""
+    mask = m.type_mask
+    if m.coordinate_frame == mav.MAV_FRAME_LOCAL_NED:
+        return any(not (mask & bit) for bit in (1, 2, 4, 8, 16, 32, 64, 128, 256))
+    if m.coordinate_frame == mav.MAV_FRAME_BODY_NED:
+        return not (mask & (8 | 16 | 32)) or not (mask & (64 | 128 | 256))
+    return False
 HOLD = (4 << 16) | (3 << 24)
 
 
@@ -57,6 +70,7 @@ def main():
     sources = {}
     heartbeat, setpoint_sample = None, None
     setpoints_in_offboard = []
+    dropped_setpoints = 0
     commands, events = [], []
     signed = {"signed": 0, "unsigned": 0}
     bad = 0
@@ -88,6 +102,9 @@ def main():
             if name == "HEARTBEAT":
                 heartbeat = m.to_dict()
             elif name == "SET_POSITION_TARGET_LOCAL_NED":
+                if not usable(m):
+                    dropped_setpoints += 1
+                    continue
                 if last_sp is None or t - last_sp > 0.5:
                     stream_since = t
                 last_sp = t
@@ -147,6 +164,7 @@ def main():
         "sources": sorted(sources),
         "heartbeat": _clean(heartbeat),
         "setpoint": _clean(setpoint_sample),
+        "dropped_setpoints": dropped_setpoints,
         "commands": commands,
         "events": events,
         "final": {"mode": mode, "armed": armed},

@@ -62,6 +62,8 @@ pub struct RobotConfig {
     pub nmpc: Nmpc,
     /// The MAVLink link to the autopilot.
     pub mavlink: Mavlink,
+    /// Which autopilot firmware drives the wheels, and how it is commanded.
+    pub autopilot: Autopilot,
     /// ROS 2 topic names in recorded logs.
     pub topics: Topics,
     /// Where the live sensors come from (`subtrack sensors listen`).
@@ -369,7 +371,8 @@ impl Default for Nmpc {
             w_omega: d.w_omega,
             w_dv: d.w_dv,
             w_domega: d.w_domega,
-            v_min: d.v_min,
+            // The default autopilot (PX4's differential rover) cannot reverse.
+            v_min: 0.0,
             v_max: d.v_max,
             omega_max: d.omega_max,
             dv_max: d.dv_max,
@@ -412,7 +415,7 @@ pub struct Mavlink {
 impl Default for Mavlink {
     fn default() -> Self {
         Self {
-            url: "udpout:127.0.0.1:14540".into(),
+            url: "udpin:0.0.0.0:14540".into(),
             system_id: 1,
             component_id: 191,
             autopilot_system_id: 1,
@@ -423,6 +426,44 @@ impl Default for Mavlink {
             heartbeat_stale_s: 5.0,
             perception_stale_s: 0.5,
             signing_key_hex: String::new(),
+        }
+    }
+}
+
+/// The autopilot firmware (`[autopilot]`): each kind has its own message mapping and
+/// entry rules (docs/deploy.md).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum AutopilotKind {
+    /// PX4's differential rover in OFFBOARD (PX4 v1.16 / main): steers from the velocity
+    /// direction, no reverse.
+    #[default]
+    Px4Rover,
+    /// ArduPilot Rover in GUIDED: forward speed and yaw rate, reverse allowed.
+    ArdupilotRover,
+}
+
+/// The autopilot firmware and the gains the command mapping needs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Autopilot {
+    /// `px4-rover` (the paper's robot) or `ardupilot-rover`.
+    pub kind: AutopilotKind,
+    /// PX4's `RO_YAW_P` (1/s), as set on the autopilot.
+    pub yaw_p: f32,
+    /// PX4's `RO_YAW_RATE_LIM`, degrees per second, as set on the autopilot.
+    pub yaw_rate_limit_deg_s: f32,
+    /// Arm again after the autopilot rebooted (needs `mavlink.arm`); off: never.
+    pub rearm_after_reboot: bool,
+}
+
+impl Default for Autopilot {
+    fn default() -> Self {
+        Self {
+            kind: AutopilotKind::Px4Rover,
+            yaw_p: 10.0,
+            yaw_rate_limit_deg_s: 360.0,
+            rearm_after_reboot: false,
         }
     }
 }
@@ -884,6 +925,16 @@ impl RobotConfig {
             n.max_qp_iterations,
             "must be 1..=100000",
         )?;
+        let a = &self.autopilot;
+        check(
+            a.kind != AutopilotKind::Px4Rover || n.v_min >= 0.0,
+            "nmpc.v_min",
+            n.v_min,
+            "must be >= 0 with [autopilot] kind = \"px4-rover\": PX4's differential rover \
+             steers from the velocity direction and cannot reverse",
+        )?;
+        positive("autopilot.yaw_p", a.yaw_p)?;
+        positive("autopilot.yaw_rate_limit_deg_s", a.yaw_rate_limit_deg_s)?;
         let m = &self.mavlink;
         let scheme_ok = ["udpout:", "udpin:", "serial:"]
             .iter()
@@ -1123,8 +1174,11 @@ mod tests {
         cfg.nmpc_params().validate().unwrap();
         assert_eq!(
             cfg.nmpc_params(),
-            NmpcParams::default(),
-            "the example lists the core's defaults"
+            NmpcParams {
+                v_min: 0.0,
+                ..NmpcParams::default()
+            },
+            "the example lists the core's defaults, with no reverse for the PX4 rover"
         );
         assert_eq!(cfg.nmpc_steps(), 40);
     }
@@ -1165,6 +1219,8 @@ mod tests {
             ),
             ("[fusion]\nperson_radius = -0.1\n", "fusion.person_radius"),
             ("[mavlink]\nsetpoint_hz = 5.0\n", "mavlink.setpoint_hz"),
+            ("[nmpc]\nv_min = -0.5\n", "nmpc.v_min"),
+            ("[autopilot]\nyaw_p = 0.0\n", "autopilot.yaw_p"),
             (
                 "[mavlink]\nheartbeat_timeout_s = 3.0\nheartbeat_stale_s = 2.0\n",
                 "mavlink.heartbeat_stale_s",

@@ -15,7 +15,8 @@
 use core::f32::consts::FRAC_PI_2;
 
 use mavlink::dialects::common::{
-    MavFrame, PositionTargetTypemask, SET_POSITION_TARGET_LOCAL_NED_DATA,
+    MavEstimatorType, MavFrame, ODOMETRY_DATA, PositionTargetTypemask,
+    SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
 use subtrack_core::{Pose2, wrap_angle};
 
@@ -188,6 +189,89 @@ pub fn command_from_setpoint(sp: &SET_POSITION_TARGET_LOCAL_NED_DATA) -> Velocit
     }
 }
 
+/// An odometry estimate to forward to the autopilot (LiDAR odometry), in the ROS
+/// conventions its source uses (REP 103: the odometry frame x forward at start, y left,
+/// z up; the body x forward, y left, z up), so the caller copies a `nav_msgs/Odometry`
+/// field by field.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OdometryFix {
+    /// Time of the estimate, µs (the autopilot's `TIMESYNC` maps it onto its clock).
+    pub time_usec: u64,
+    /// Position in the odometry frame, m.
+    pub position: [f32; 3],
+    /// Orientation body → odometry frame, `[w, x, y, z]`.
+    pub orientation: [f32; 4],
+    /// Linear velocity in the body frame, m/s.
+    pub linear: [f32; 3],
+    /// Angular velocity in the body frame, rad/s.
+    pub angular: [f32; 3],
+    /// Pose covariance, 6×6 row-major over (x, y, z, roll, pitch, yaw), as ROS has it; a
+    /// NaN first element means unknown.
+    pub pose_covariance: [f32; 36],
+    /// Twist covariance, 6×6 row-major.
+    pub twist_covariance: [f32; 36],
+    /// Counts the estimator's resets (a jump of the odometry frame): PX4 resets its
+    /// external-vision fusion when it changes.
+    pub reset_counter: u8,
+}
+
+/// Signs of the FLU → FRD flip per axis of (x, y, z, roll, pitch, yaw).
+const FLU_TO_FRD: [f32; 6] = [1.0, -1.0, -1.0, 1.0, -1.0, -1.0];
+
+/// The upper triangle (21 values, row by row, as MAVLink stores it) of a 6×6 row-major
+/// covariance after the FLU → FRD flip; NaN first means unknown and is kept.
+fn frd_upper_triangle(c: &[f32; 36]) -> [f32; 21] {
+    let mut out = [0.0f32; 21];
+    if c[0].is_nan() {
+        out[0] = f32::NAN;
+        return out;
+    }
+    let mut k = 0;
+    for i in 0..6 {
+        for j in i..6 {
+            out[k] = c[i * 6 + j] * FLU_TO_FRD[i] * FLU_TO_FRD[j];
+            k += 1;
+        }
+    }
+    out
+}
+
+/// The MAVLink `ODOMETRY` for an estimate, as PX4's EKF2 fuses external vision:
+/// `frame_id` = `MAV_FRAME_LOCAL_FRD` (not aligned with north: the odometry starts where
+/// the robot starts), `child_frame_id` = `MAV_FRAME_BODY_FRD`, FLU → FRD by flipping y and
+/// z (and the quaternion's y and z). Returns the message and its extension bytes
+/// (`reset_counter`, `estimator_type` = `MAV_ESTIMATOR_TYPE_VISION`, `quality` = 0
+/// unknown), which go out with [`crate::wire::Encoder::encode_extended`].
+pub fn odometry_message(fix: &OdometryFix) -> (ODOMETRY_DATA, [u8; 3]) {
+    let [x, y, z] = fix.position;
+    let [qw, qx, qy, qz] = fix.orientation;
+    let [vx, vy, vz] = fix.linear;
+    let [wx, wy, wz] = fix.angular;
+    let msg = ODOMETRY_DATA {
+        time_usec: fix.time_usec,
+        x,
+        y: -y,
+        z: -z,
+        q: [qw, qx, -qy, -qz],
+        vx,
+        vy: -vy,
+        vz: -vz,
+        rollspeed: wx,
+        pitchspeed: -wy,
+        yawspeed: -wz,
+        pose_covariance: frd_upper_triangle(&fix.pose_covariance),
+        velocity_covariance: frd_upper_triangle(&fix.twist_covariance),
+        frame_id: MavFrame::MAV_FRAME_LOCAL_FRD,
+        child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
+    };
+    let ext = [
+        fix.reset_counter,
+        MavEstimatorType::MAV_ESTIMATOR_TYPE_VISION as u8,
+        0,
+    ];
+    (msg, ext)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -226,6 +310,41 @@ mod tests {
         assert_eq!((back.x, back.y), (3.0, 4.0));
         let (_, _, y2) = world_to_ned(back);
         assert!((y2 - 0.3).abs() < 1e-6);
+    }
+
+    #[test]
+    fn odometry_flips_flu_to_frd_and_keeps_the_covariance_upper_triangle() {
+        let a: f32 = 0.5; // yaw left (CCW) in FLU
+        let mut cov = [0.0f32; 36];
+        for i in 0..6 {
+            cov[i * 6 + i] = (i + 1) as f32;
+        }
+        cov[1] = 0.3; // x-y
+        cov[6] = 0.3;
+        let fix = OdometryFix {
+            time_usec: 7,
+            position: [1.0, 2.0, 0.5],
+            orientation: [libm::cosf(a / 2.0), 0.0, 0.0, libm::sinf(a / 2.0)],
+            linear: [0.7, 0.1, 0.0],
+            angular: [0.0, 0.0, 0.2],
+            pose_covariance: cov,
+            twist_covariance: [f32::NAN; 36],
+            reset_counter: 3,
+        };
+        let (m, ext) = odometry_message(&fix);
+        assert_eq!((m.x, m.y, m.z), (1.0, -2.0, -0.5));
+        assert!(
+            (yaw_from_quaternion(m.q) + a).abs() < 1e-6,
+            "FRD yaw is clockwise"
+        );
+        assert_eq!((m.vx, m.vy, m.yawspeed), (0.7, -0.1, -0.2));
+        assert_eq!(m.pose_covariance[0], 1.0);
+        assert_eq!(m.pose_covariance[1], -0.3, "x-y flips sign");
+        assert_eq!(m.pose_covariance[6], 2.0, "y-y is the 7th of the triangle");
+        assert_eq!(m.pose_covariance[20], 6.0);
+        assert!(m.velocity_covariance[0].is_nan());
+        assert_eq!(ext, [3, 2, 0]);
+        assert_eq!(m.frame_id, MavFrame::MAV_FRAME_LOCAL_FRD);
     }
 
     #[test]

@@ -15,6 +15,7 @@ compile_error!(
 
 pub mod convert;
 pub mod link;
+pub mod profile;
 pub mod px4;
 pub mod signing;
 pub mod wire;
@@ -23,13 +24,14 @@ pub mod wire;
 pub mod bridge;
 #[cfg(feature = "std")]
 pub mod probe;
-#[cfg(feature = "std")]
+#[cfg(feature = "sim")]
 pub mod sim;
 #[cfg(feature = "std")]
 pub mod transport;
 
 pub use convert::{Limits, Sanitized, VelocityCommand};
 pub use link::{Event, Link, LinkConfig, LinkState, Poll, TransitionError};
+pub use profile::{AutopilotKind, Profile, Px4RoverGains};
 pub use px4::Px4Mode;
 pub use signing::{SigningConfig, SigningKey};
 pub use wire::{Codec, Encoder, Frame, FrameParser, ParserStats};

@@ -26,8 +26,9 @@ use subtrack_core::{Pose2, TimeUs};
 
 use crate::convert::{
     Limits, Sanitized, VelocityCommand, ned_to_world, position_setpoint, sanitize_position,
-    sanitize_velocity, velocity_setpoint, yaw_from_quaternion,
+    sanitize_velocity, yaw_from_quaternion,
 };
+use crate::profile::{AutopilotKind, Profile};
 use crate::px4::Px4Mode;
 use crate::signing::{SignatureCheck, SigningConfig};
 use crate::wire::Frame;
@@ -40,6 +41,16 @@ pub const MIN_OFFBOARD_LEAD_US: u64 = 1_000_000;
 pub const MAX_POLL_MESSAGES: usize = 4;
 /// Events kept between polls; older ones are dropped (and counted) when it overflows.
 pub const EVENT_QUEUE: usize = 16;
+/// Longest wait between retries of a command the autopilot refused for now.
+pub const MAX_BACKOFF_US: u64 = 8_000_000;
+/// Telemetry interval asked of an ArduPilot (`SET_MESSAGE_INTERVAL`): 30 Hz for
+/// LOCAL_POSITION_NED and ATTITUDE, whose default stream is 1 Hz.
+pub const ARDUPILOT_TELEMETRY_INTERVAL_US: u64 = 33_333;
+/// How often the telemetry-interval requests are repeated while connected (an ArduPilot
+/// that rebooted forgets them).
+pub const TELEMETRY_REQUEST_PERIOD_US: u64 = 5_000_000;
+/// A step back in the autopilot's boot clock larger than this means it rebooted.
+pub const REBOOT_CLOCK_STEP_US: u64 = 1_000_000;
 
 /// Everything the link needs to know up front.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -78,6 +89,11 @@ pub struct LinkConfig {
     pub mode_confirm_timeout_us: u64,
     /// Arm the vehicle after entering OFFBOARD. Off by default: arming is never implicit.
     pub arm: bool,
+    /// Arm again after the autopilot rebooted. Off by default: a rebooted autopilot is
+    /// never re-armed unless this is set.
+    pub rearm_after_reboot: bool,
+    /// Which firmware, and how the command is mapped onto what it obeys.
+    pub profile: Profile,
     /// Bounds on what is sent.
     pub limits: Limits,
     /// MAVLink 2 signing, when the autopilot has a key installed.
@@ -101,6 +117,8 @@ impl Default for LinkConfig {
             command_attempts: 5,
             mode_confirm_timeout_us: 3_000_000,
             arm: false,
+            rearm_after_reboot: false,
+            profile: Profile::default(),
             limits: Limits::default(),
             signing: None,
         }
@@ -124,6 +142,8 @@ pub enum ConfigError {
     SameIdentity,
     /// A limit is non-finite or not positive.
     Limits,
+    /// The profile's gains are non-finite or not positive.
+    Profile,
 }
 
 impl core::fmt::Display for ConfigError {
@@ -140,6 +160,7 @@ impl core::fmt::Display for ConfigError {
             }
             Self::SameIdentity => "our system/component id must differ from the autopilot's",
             Self::Limits => "limits must be finite and positive",
+            Self::Profile => "the PX4 rover gains (RO_YAW_P, RO_YAW_RATE_LIM) must be finite and positive",
         })
     }
 }
@@ -176,6 +197,9 @@ impl LinkConfig {
         if !(ok(l.max_speed) && ok(l.max_yaw_rate) && ok(l.max_position)) {
             return Err(ConfigError::Limits);
         }
+        if !self.profile.is_valid() {
+            return Err(ConfigError::Profile);
+        }
         Ok(())
     }
 }
@@ -206,6 +230,8 @@ pub enum TransitionError {
     AlreadyOffboard,
     /// An OFFBOARD entry is already under way.
     EntryInProgress,
+    /// The autopilot's heartbeat names another firmware than the configured profile.
+    WrongFirmware,
 }
 
 impl core::fmt::Display for TransitionError {
@@ -216,6 +242,9 @@ impl core::fmt::Display for TransitionError {
             Self::NotStreaming => "setpoints are not streaming",
             Self::AlreadyOffboard => "the autopilot is already in OFFBOARD",
             Self::EntryInProgress => "an OFFBOARD entry is already under way",
+            Self::WrongFirmware => {
+                "the autopilot's firmware does not match the configured [autopilot] kind"
+            }
         })
     }
 }
@@ -223,7 +252,8 @@ impl core::fmt::Display for TransitionError {
 /// The commands the link sends to the autopilot.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Px4Command {
-    /// `MAV_CMD_DO_SET_MODE` to PX4's OFFBOARD.
+    /// `MAV_CMD_DO_SET_MODE` to the profile's drive mode (PX4's OFFBOARD, ArduPilot's
+    /// GUIDED).
     SetOffboard,
     /// `MAV_CMD_COMPONENT_ARM_DISARM` with param1 = 1.
     Arm,
@@ -274,6 +304,17 @@ pub enum Event {
         /// Which command.
         command: Px4Command,
     },
+    /// The autopilot refused a command for now (`TEMPORARILY_REJECTED`, or `DENIED` for
+    /// the mode change); the link sends it again after `retry_in_us`, doubling the wait
+    /// up to [`MAX_BACKOFF_US`].
+    CommandRetrying {
+        /// Which command.
+        command: Px4Command,
+        /// The autopilot's answer.
+        result: MavResult,
+        /// Wait before the next attempt.
+        retry_in_us: u64,
+    },
     /// The autopilot refused a command; the OFFBOARD entry is abandoned.
     CommandRefused {
         /// Which command.
@@ -292,6 +333,34 @@ pub enum Event {
     OffboardNotConfirmed,
     /// The autopilot's heartbeat shows OFFBOARD (→ Offboard).
     OffboardEntered,
+    /// The heartbeat names another firmware than the configured profile: the link will
+    /// not stream setpoints to it.
+    FirmwareMismatch {
+        /// The firmware the profile is written for.
+        expected: MavAutopilot,
+        /// The firmware the heartbeat names.
+        found: MavAutopilot,
+    },
+    /// The autopilot's boot clock went back: it rebooted. Any entry under way stops, and
+    /// it is not armed again unless `rearm_after_reboot` is set.
+    AutopilotRebooted {
+        /// Its boot clock before, µs.
+        before_us: u64,
+        /// Its boot clock now, µs.
+        now_us: u64,
+    },
+    /// The mode change was accepted but arming was skipped: the autopilot rebooted and
+    /// `rearm_after_reboot` is off.
+    ArmSkippedAfterReboot,
+    /// `ODOMETRY.reset_counter` changed: the autopilot's estimator reset, so its local
+    /// frame (and the pose the link reports) may have jumped. Whoever keeps world-frame
+    /// state (the person's track) must re-anchor it.
+    OdometryReset {
+        /// The counter before.
+        from: u8,
+        /// The counter now.
+        to: u8,
+    },
     /// The autopilot left OFFBOARD (pilot, failsafe); the link does not re-enter by itself.
     OffboardLeft {
         /// The mode it is in now.
@@ -340,6 +409,32 @@ impl core::fmt::Display for Event {
                 write!(f, "{command:?} sent (attempt {attempt})")
             }
             Self::CommandAccepted { command } => write!(f, "{command:?} accepted"),
+            Self::CommandRetrying {
+                command,
+                result,
+                retry_in_us,
+            } => write!(
+                f,
+                "{command:?} refused for now: {result:?}; retrying in {} ms",
+                retry_in_us / 1000
+            ),
+            Self::FirmwareMismatch { expected, found } => write!(
+                f,
+                "autopilot firmware {found:?} does not match the profile ({expected:?}): not streaming"
+            ),
+            Self::AutopilotRebooted { before_us, now_us } => write!(
+                f,
+                "autopilot rebooted (boot clock {} ms -> {} ms)",
+                before_us / 1000,
+                now_us / 1000
+            ),
+            Self::OdometryReset { from, to } => write!(
+                f,
+                "autopilot odometry reset (reset_counter {from} -> {to}): the world frame moved"
+            ),
+            Self::ArmSkippedAfterReboot => {
+                f.write_str("not arming: the autopilot rebooted and rearm_after_reboot is off")
+            }
             Self::CommandRefused { command, result } => {
                 write!(
                     f,
@@ -493,6 +588,14 @@ enum Entry {
         command: Px4Command,
         attempt: u8,
         sent_at: TimeUs,
+        /// Refusals for now so far (sets the back-off).
+        refusals: u8,
+    },
+    /// Refused for now; sent again at `until`.
+    Backoff {
+        command: Px4Command,
+        until: TimeUs,
+        refusals: u8,
     },
     /// Acknowledged; waiting for the heartbeat to show OFFBOARD.
     AwaitMode { since: TimeUs },
@@ -522,6 +625,18 @@ pub struct Link {
     attitude_yaw: Option<(f32, TimeUs)>,
     events: Deque<Event, EVENT_QUEUE>,
     stats: LinkStats,
+    /// The autopilot's boot clock as ODOMETRY.time_usec and as the `time_boot_ms` of
+    /// ATTITUDE / LOCAL_POSITION_NED last showed it (two clocks: a sender may fill
+    /// ODOMETRY with UNIX time).
+    boot_clock: [Option<u64>; 2],
+    /// The autopilot rebooted during this link's life.
+    rebooted: bool,
+    /// When the next SET_MESSAGE_INTERVAL requests go out (ArduPilot), and whether the
+    /// second of the pair is still due.
+    next_telemetry_request: TimeUs,
+    attitude_request_due: bool,
+    /// The latest `ODOMETRY.reset_counter`.
+    reset_counter: Option<u8>,
 }
 
 impl Link {
@@ -544,6 +659,11 @@ impl Link {
             attitude_yaw: None,
             events: Deque::new(),
             stats: LinkStats::default(),
+            boot_clock: [None; 2],
+            rebooted: false,
+            next_telemetry_request: 0,
+            attitude_request_due: false,
+            reset_counter: None,
         })
     }
 
@@ -616,6 +736,7 @@ impl Link {
         match self.state {
             LinkState::Disconnected => Err(TransitionError::NotConnected),
             LinkState::Streaming | LinkState::Offboard => Err(TransitionError::AlreadyStreaming),
+            LinkState::Connected if !self.firmware_matches() => Err(TransitionError::WrongFirmware),
             LinkState::Connected => {
                 self.state = if self.autopilot_in_offboard() {
                     LinkState::Offboard
@@ -664,9 +785,21 @@ impl Link {
         }
     }
 
+    /// True when the autopilot's heartbeat names the profile's firmware.
+    pub fn firmware_matches(&self) -> bool {
+        self.autopilot
+            .is_some_and(|a| a.autopilot == self.cfg.profile.kind.firmware())
+    }
+
+    /// True when the autopilot rebooted during this link's life.
+    pub fn autopilot_rebooted(&self) -> bool {
+        self.rebooted
+    }
+
     fn autopilot_in_offboard(&self) -> bool {
+        let kind = self.cfg.profile.kind;
         self.autopilot.is_some_and(|a| {
-            a.mode.is_offboard()
+            kind.in_drive_mode(a.custom_mode)
                 && a.base_mode
                     .contains(MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
         })
@@ -702,6 +835,13 @@ impl Link {
             return Err(Ignored::Foreign);
         }
         self.last_heard = self.last_heard.max(t);
+        if let MavMessage::ODOMETRY(_) = frame.message {
+            let to = frame.extensions[0];
+            match self.reset_counter.replace(to) {
+                Some(from) if from != to => self.push_event(Event::OdometryReset { from, to }),
+                _ => {}
+            }
+        }
         let r = self.handle_message(t, &frame.message);
         if r == Err(Ignored::Invalid) {
             self.stats.invalid += 1;
@@ -723,6 +863,7 @@ impl Link {
                     o.frame_id,
                     MavFrame::MAV_FRAME_LOCAL_NED | MavFrame::MAV_FRAME_LOCAL_FRD
                 );
+                self.boot_clock(0, o.time_usec);
                 let yaw = yaw_from_quaternion(o.q);
                 if !(frame_ok && o.x.is_finite() && o.y.is_finite() && yaw.is_finite()) {
                     return Err(Ignored::Invalid);
@@ -736,6 +877,7 @@ impl Link {
                 Ok(())
             }
             MavMessage::ATTITUDE(a) => {
+                self.boot_clock(1, u64::from(a.time_boot_ms) * 1000);
                 if !a.yaw.is_finite() {
                     return Err(Ignored::Invalid);
                 }
@@ -743,6 +885,7 @@ impl Link {
                 Ok(())
             }
             MavMessage::LOCAL_POSITION_NED(p) => {
+                self.boot_clock(1, u64::from(p.time_boot_ms) * 1000);
                 if self
                     .last_odometry
                     .is_some_and(|o| t.saturating_sub(o) < ODOMETRY_PREFERRED_US)
@@ -798,6 +941,14 @@ impl Link {
                 autopilot: hb.autopilot,
                 vehicle: hb.mavtype,
             });
+            self.next_telemetry_request = t;
+            let expected = self.cfg.profile.kind.firmware();
+            if hb.autopilot != expected {
+                self.push_event(Event::FirmwareMismatch {
+                    expected,
+                    found: hb.autopilot,
+                });
+            }
         }
         let armed = self.autopilot_armed();
         if had && armed != was_armed {
@@ -810,6 +961,9 @@ impl Link {
                 let arm_pending = matches!(
                     self.entry,
                     Entry::Command {
+                        command: Px4Command::Arm,
+                        ..
+                    } | Entry::Backoff {
                         command: Px4Command::Arm,
                         ..
                     }
@@ -831,8 +985,14 @@ impl Link {
     }
 
     fn on_ack(&mut self, t: TimeUs, cmd: MavCmd, result: MavResult) -> Result<(), Ignored> {
+        if cmd == MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL {
+            return Ok(()); // Telemetry rates: repeated anyway, nothing waits on the ack.
+        }
         let Entry::Command {
-            command, attempt, ..
+            command,
+            attempt,
+            refusals,
+            ..
         } = self.entry
         else {
             return Err(Ignored::Invalid);
@@ -843,17 +1003,7 @@ impl Link {
         match result {
             MavResult::MAV_RESULT_ACCEPTED => {
                 self.push_event(Event::CommandAccepted { command });
-                self.entry = match command {
-                    Px4Command::SetOffboard if self.cfg.arm && !self.autopilot_armed() => {
-                        Entry::Command {
-                            command: Px4Command::Arm,
-                            attempt: 0,
-                            sent_at: t,
-                        }
-                    }
-                    _ if self.state == LinkState::Offboard => Entry::Idle,
-                    _ => Entry::AwaitMode { since: t },
-                };
+                self.entry = self.after_accepted(t, command);
             }
             // Still working on it: give it another timeout before resending.
             MavResult::MAV_RESULT_IN_PROGRESS => {
@@ -861,11 +1011,34 @@ impl Link {
                     command,
                     attempt,
                     sent_at: t,
+                    refusals,
                 }
             }
-            // PX4 answers this when, e.g., the setpoint stream is not yet valid: retry at
-            // the next timeout, and report it only when the attempts run out.
-            MavResult::MAV_RESULT_TEMPORARILY_REJECTED if attempt < self.cfg.command_attempts => {}
+            // PX4 answers TEMPORARILY_REJECTED while, e.g., the setpoint stream is not yet
+            // valid or arming checks still fail; a mode change DENIED now may be allowed
+            // later (a pilot's switch, a failsafe clearing). Both are retried with a
+            // doubling wait, never at the poll rate.
+            MavResult::MAV_RESULT_TEMPORARILY_REJECTED | MavResult::MAV_RESULT_DENIED
+                if result == MavResult::MAV_RESULT_TEMPORARILY_REJECTED
+                    || command == Px4Command::SetOffboard =>
+            {
+                let shift = u32::from(refusals.min(16));
+                let retry_in_us = self
+                    .cfg
+                    .command_timeout_us
+                    .saturating_mul(1 << shift)
+                    .min(MAX_BACKOFF_US);
+                self.entry = Entry::Backoff {
+                    command,
+                    until: t.saturating_add(retry_in_us),
+                    refusals: refusals.saturating_add(1),
+                };
+                self.push_event(Event::CommandRetrying {
+                    command,
+                    result,
+                    retry_in_us,
+                });
+            }
             _ => {
                 self.entry = Entry::Idle;
                 self.push_event(Event::CommandRefused { command, result });
@@ -874,12 +1047,35 @@ impl Link {
         Ok(())
     }
 
+    /// The entry step after `command` was accepted: arm (only if configured, and after a
+    /// reboot only if re-arming is allowed), else wait for the mode to show.
+    fn after_accepted(&mut self, t: TimeUs, command: Px4Command) -> Entry {
+        let want_arm =
+            command == Px4Command::SetOffboard && self.cfg.arm && !self.autopilot_armed();
+        if want_arm && self.rebooted && !self.cfg.rearm_after_reboot {
+            self.push_event(Event::ArmSkippedAfterReboot);
+        } else if want_arm {
+            return Entry::Command {
+                command: Px4Command::Arm,
+                attempt: 0,
+                sent_at: t,
+                refusals: 0,
+            };
+        }
+        if self.state == LinkState::Offboard {
+            Entry::Idle
+        } else {
+            Entry::AwaitMode { since: t }
+        }
+    }
+
     fn command_message(&self, command: Px4Command, attempt: u8) -> MavMessage {
         let (p1, p2) = match command {
-            // param1: base mode with MAV_MODE_FLAG_CUSTOM_MODE_ENABLED; param2: PX4 main mode.
+            // param1: base mode with MAV_MODE_FLAG_CUSTOM_MODE_ENABLED; param2: the
+            // firmware's mode number (PX4 main mode 6, ArduPilot Rover GUIDED 15).
             Px4Command::SetOffboard => (
                 f32::from(MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits()),
-                f32::from(crate::px4::MAIN_MODE_OFFBOARD),
+                self.cfg.profile.kind.drive_mode_params().0,
             ),
             // param1: 1 = arm; param2: 0 = no force.
             Px4Command::Arm => (1.0, 0.0),
@@ -936,12 +1132,14 @@ impl Link {
             _ => {}
         }
         self.stats.setpoints_sent += 1;
+        let period_s = self.cfg.setpoint_period_us as f32 * 1e-6;
+        let profile = self.cfg.profile;
         let sp = match fresh {
-            Some((Setpoint::Velocity(c), _)) => velocity_setpoint(c, ms, target),
+            Some((Setpoint::Velocity(c), _)) => profile.setpoint(c, period_s, ms, target),
             Some((Setpoint::Position(p), _)) => position_setpoint(p, ms, target),
             None => {
                 self.stats.holds_sent += 1;
-                velocity_setpoint(VelocityCommand::default(), ms, target)
+                profile.setpoint(VelocityCommand::default(), period_s, ms, target)
             }
         };
         MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp)
@@ -983,6 +1181,9 @@ impl Link {
         if streaming && let Some(m) = self.step_entry(t) {
             let _ = out.messages.push(m);
         }
+        if let Some(m) = self.telemetry_request(t) {
+            let _ = out.messages.push(m);
+        }
         while let Some(e) = self.events.pop_front() {
             let _ = out.events.push(e);
         }
@@ -1002,13 +1203,24 @@ impl Link {
                 }
                 self.send_command(t, Px4Command::SetOffboard, 1)
             }
+            Entry::Backoff {
+                command,
+                until,
+                refusals,
+            } => {
+                if t < until {
+                    return None;
+                }
+                self.send_command_after(t, command, 1, refusals)
+            }
             Entry::Command {
                 command,
                 attempt,
                 sent_at,
+                refusals,
             } => {
                 if attempt == 0 {
-                    return self.send_command(t, command, 1);
+                    return self.send_command_after(t, command, 1, refusals);
                 }
                 if t.saturating_sub(sent_at) < self.cfg.command_timeout_us {
                     return None;
@@ -1021,7 +1233,7 @@ impl Link {
                     });
                     return None;
                 }
-                self.send_command(t, command, attempt + 1)
+                self.send_command_after(t, command, attempt + 1, refusals)
             }
             Entry::AwaitMode { since } => {
                 if self.state == LinkState::Offboard {
@@ -1036,14 +1248,75 @@ impl Link {
     }
 
     fn send_command(&mut self, t: TimeUs, command: Px4Command, attempt: u8) -> Option<MavMessage> {
+        self.send_command_after(t, command, attempt, 0)
+    }
+
+    fn send_command_after(
+        &mut self,
+        t: TimeUs,
+        command: Px4Command,
+        attempt: u8,
+        refusals: u8,
+    ) -> Option<MavMessage> {
         self.entry = Entry::Command {
             command,
             attempt,
             sent_at: t,
+            refusals,
         };
         self.stats.commands_sent += 1;
         self.push_event(Event::CommandSent { command, attempt });
         Some(self.command_message(command, attempt))
+    }
+}
+
+impl Link {
+    /// ArduPilot streams LOCAL_POSITION_NED and ATTITUDE at 1 Hz unless asked: while
+    /// connected, `MAV_CMD_SET_MESSAGE_INTERVAL` for each, one per poll, every
+    /// [`TELEMETRY_REQUEST_PERIOD_US`].
+    fn telemetry_request(&mut self, t: TimeUs) -> Option<MavMessage> {
+        if self.cfg.profile.kind != AutopilotKind::ArduPilotRover
+            || self.state == LinkState::Disconnected
+        {
+            return None;
+        }
+        let id = if self.attitude_request_due {
+            self.attitude_request_due = false;
+            30 // ATTITUDE
+        } else if t >= self.next_telemetry_request {
+            self.next_telemetry_request = t.saturating_add(TELEMETRY_REQUEST_PERIOD_US);
+            self.attitude_request_due = true;
+            32 // LOCAL_POSITION_NED
+        } else {
+            return None;
+        };
+        self.stats.commands_sent += 1;
+        Some(MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            param1: id as f32,
+            param2: ARDUPILOT_TELEMETRY_INTERVAL_US as f32,
+            param3: 0.0,
+            param4: 0.0,
+            param5: 0.0,
+            param6: 0.0,
+            param7: 0.0,
+            command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            target_system: self.cfg.autopilot_system_id,
+            target_component: self.cfg.autopilot_component_id,
+            confirmation: 0,
+        }))
+    }
+
+    /// Tracks the autopilot's boot clock (`which`: 0 ODOMETRY, 1 `time_boot_ms`); a step
+    /// back of more than [`REBOOT_CLOCK_STEP_US`] is a reboot.
+    fn boot_clock(&mut self, which: usize, now_us: u64) {
+        if let Some(before_us) = self.boot_clock[which]
+            && now_us.saturating_add(REBOOT_CLOCK_STEP_US) < before_us
+        {
+            self.rebooted = true;
+            self.entry = Entry::Idle;
+            self.push_event(Event::AutopilotRebooted { before_us, now_us });
+        }
+        self.boot_clock[which] = Some(now_us);
     }
 }
 

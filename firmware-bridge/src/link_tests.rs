@@ -2,6 +2,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 use super::*;
 use crate::convert::MASK_VELOCITY_YAW_RATE;
+use crate::profile::{CREEP_SPEED, MASK_BODY_VELOCITY};
 use crate::px4::Px4Mode;
 use mavlink::dialects::common::{
     ATTITUDE_DATA, COMMAND_ACK_DATA, LOCAL_POSITION_NED_DATA, ODOMETRY_DATA, STATUSTEXT_DATA,
@@ -17,6 +18,7 @@ fn ap_frame(message: MavMessage) -> Frame {
         sequence: 0,
         message,
         signature: SignatureCheck::Unsigned,
+        extensions: [0; crate::wire::MAX_EXTENSION_BYTES],
     }
 }
 
@@ -51,6 +53,29 @@ fn connected(cfg: LinkConfig) -> Link {
     l.handle_frame(0, &ap_heartbeat(Px4Mode::HOLD, false))
         .unwrap();
     l
+}
+
+/// A link streaming to an ArduPilot Rover (velocity + yaw-rate setpoints).
+fn streaming_ardupilot(cfg: LinkConfig) -> Link {
+    let mut l = link(LinkConfig {
+        profile: crate::profile::Profile::new(AutopilotKind::ArduPilotRover),
+        ..cfg
+    });
+    let mut hb = ap_heartbeat(Px4Mode::HOLD, false);
+    if let MavMessage::HEARTBEAT(h) = &mut hb.message {
+        h.autopilot = MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA;
+        h.custom_mode = crate::profile::ARDUPILOT_ROVER_HOLD;
+    }
+    l.handle_frame(0, &hb).unwrap();
+    l.start_streaming(0).unwrap();
+    l
+}
+
+/// Speed and heading lead (radians clockwise off the nose) of a PX4-rover setpoint.
+fn speed_and_lead(
+    sp: &mavlink::dialects::common::SET_POSITION_TARGET_LOCAL_NED_DATA,
+) -> (f32, f32) {
+    (libm::hypotf(sp.vx, sp.vy), libm::atan2f(sp.vy, sp.vx))
 }
 
 fn streaming(cfg: LinkConfig) -> Link {
@@ -317,13 +342,59 @@ fn streaming_sends_body_velocity_setpoints_at_the_configured_rate() {
     }
     assert_eq!(sp.len(), 25, "25 Hz for one second");
     let s = &sp[3];
-    assert_eq!(s.type_mask.bits(), MASK_VELOCITY_YAW_RATE);
+    assert_eq!(s.type_mask.bits(), MASK_BODY_VELOCITY);
     #[allow(deprecated)]
     let body = MavFrame::MAV_FRAME_BODY_NED;
     assert_eq!(s.coordinate_frame, body);
-    assert_eq!((s.vx, s.vy, s.vz, s.yaw_rate), (1.2, 0.0, 0.0, -0.3));
+    // PX4 rover: speed 1.2 along a heading 0.3·(1/RO_YAW_P + T/2) to the left (FRD −y).
+    let (speed, lead) = speed_and_lead(s);
+    let g = crate::profile::Px4RoverGains::default();
+    assert!((speed - 1.2).abs() < 1e-6);
+    assert!((lead + 0.3 * (1.0 / g.yaw_p + 0.02)).abs() < 1e-6, "{lead}");
+    assert_eq!((s.vz, s.yaw_rate), (0.0, 0.0));
     assert_eq!((s.target_system, s.target_component), (1, 1));
     assert_eq!(s.time_boot_ms, 120);
+}
+
+#[test]
+fn ardupilot_gets_forward_speed_and_yaw_rate_in_guided() {
+    let mut l = streaming_ardupilot(LinkConfig::default());
+    l.set_velocity(
+        VelocityCommand {
+            v: -0.4,
+            omega: 0.3,
+        },
+        0,
+    );
+    let p = l.poll(0);
+    let s = setpoints(&p)[0];
+    assert_eq!(s.type_mask.bits(), MASK_VELOCITY_YAW_RATE);
+    assert_eq!(
+        (s.vx, s.vy, s.vz, s.yaw_rate),
+        (-0.4, 0.0, 0.0, -0.3),
+        "reverse allowed"
+    );
+    // Telemetry at 30 Hz is asked for, LOCAL_POSITION_NED (32) then ATTITUDE (30).
+    let ids: std::vec::Vec<f32> = [p, l.poll(10 * MS)]
+        .iter()
+        .flat_map(|p| {
+            commands(p)
+                .into_iter()
+                .map(|c| (c.command, c.param1, c.param2))
+                .collect::<std::vec::Vec<_>>()
+        })
+        .filter(|c| c.0 == MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL && c.2 == 33_333.0)
+        .map(|c| c.1)
+        .collect();
+    assert_eq!(ids, [32.0, 30.0]);
+    l.request_offboard().unwrap();
+    let p = l.poll(1200 * MS);
+    let c = commands(&p);
+    assert_eq!(
+        (c[0].command, c[0].param2),
+        (MavCmd::MAV_CMD_DO_SET_MODE, 15.0),
+        "GUIDED"
+    );
 }
 
 #[test]
@@ -423,73 +494,84 @@ fn arming_follows_the_mode_change_only_when_configured() {
     assert!(!l.entry_in_progress());
 }
 
+/// Acks every mode change in `l` with `result` for `dur`; returns the send times.
+fn answer_mode_changes(
+    l: &mut Link,
+    dur: u64,
+    result: MavResult,
+) -> (std::vec::Vec<u64>, std::vec::Vec<Event>) {
+    let hb = ap_heartbeat(Px4Mode::HOLD, false);
+    let (mut sent, mut evs) = (std::vec::Vec::new(), std::vec::Vec::new());
+    let mut t = 0;
+    while t < dur {
+        if t.is_multiple_of(S) {
+            l.handle_frame(t, &hb).unwrap();
+        }
+        let p = l.poll(t);
+        for _ in commands(&p) {
+            sent.push(t);
+            l.handle_frame(t + MS, &ack(MavCmd::MAV_CMD_DO_SET_MODE, result))
+                .unwrap();
+        }
+        evs.extend(p.events.iter().cloned());
+        t += 10 * MS;
+    }
+    (sent, evs)
+}
+
 #[test]
-fn refused_mode_change_is_reported_and_abandoned() {
+fn a_denied_mode_change_is_retried_with_back_off() {
     let mut l = streaming(LinkConfig::default());
     l.request_offboard().unwrap();
-    run(&mut l, 0, S, Some(ap_heartbeat(Px4Mode::HOLD, false)));
-    l.handle_frame(
-        S + MS,
-        &ack(MavCmd::MAV_CMD_DO_SET_MODE, MavResult::MAV_RESULT_DENIED),
-    )
-    .unwrap();
-    let (msgs, evs) = run(
-        &mut l,
-        S + 10 * MS,
-        4 * S,
-        Some(ap_heartbeat(Px4Mode::HOLD, false)),
+    let (sent, evs) = answer_mode_changes(&mut l, 20 * S, MavResult::MAV_RESULT_DENIED);
+    // First after the 1 s lead, then after 0.5, 1, 2, 4, 8 s: 6 in 20 s, not 80 a second.
+    assert_eq!(sent.len(), 6, "{sent:?}");
+    let gaps: std::vec::Vec<u64> = sent.windows(2).map(|w| w[1] - w[0]).collect();
+    assert_eq!(
+        gaps,
+        [510 * MS, 1010 * MS, 2010 * MS, 4010 * MS, 8010 * MS],
+        "{gaps:?}"
     );
+    assert!(evs.contains(&Event::CommandRetrying {
+        command: Px4Command::SetOffboard,
+        result: MavResult::MAV_RESULT_DENIED,
+        retry_in_us: 500_000,
+    }));
+    assert_eq!(l.state(), LinkState::Streaming);
+    assert!(l.entry_in_progress(), "still trying");
+    assert_eq!(l.request_offboard(), Err(TransitionError::EntryInProgress));
+}
+
+#[test]
+fn an_unsupported_mode_change_is_reported_and_abandoned() {
+    let mut l = streaming(LinkConfig::default());
+    l.request_offboard().unwrap();
+    let (sent, evs) = answer_mode_changes(&mut l, 4 * S, MavResult::MAV_RESULT_UNSUPPORTED);
+    assert_eq!(sent.len(), 1);
     assert!(evs.contains(&Event::CommandRefused {
         command: Px4Command::SetOffboard,
-        result: MavResult::MAV_RESULT_DENIED
+        result: MavResult::MAV_RESULT_UNSUPPORTED
     }));
-    assert!(
-        msgs.iter()
-            .all(|m| !matches!(m, MavMessage::COMMAND_LONG(_))),
-        "no retry after a refusal"
-    );
-    assert_eq!(l.state(), LinkState::Streaming);
     assert!(!l.entry_in_progress());
-    // The caller may try again.
     l.request_offboard().unwrap();
 }
 
 #[test]
-fn temporarily_rejected_is_retried_then_reported() {
+fn temporarily_rejected_is_retried_past_the_attempt_count() {
     let cfg = LinkConfig {
         command_attempts: 3,
         ..Default::default()
     };
     let mut l = streaming(cfg);
     l.request_offboard().unwrap();
-    let hb = ap_heartbeat(Px4Mode::HOLD, false);
-    let mut sent = 0;
-    let mut evs = std::vec::Vec::new();
-    let mut t = 0;
-    while t < 5 * S {
-        if t.is_multiple_of(S) {
-            l.handle_frame(t, &hb).unwrap();
-        }
-        let p = l.poll(t);
-        for _ in commands(&p) {
-            sent += 1;
-            l.handle_frame(
-                t + MS,
-                &ack(
-                    MavCmd::MAV_CMD_DO_SET_MODE,
-                    MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
-                ),
-            )
-            .unwrap();
-        }
-        evs.extend(p.events.iter().cloned());
-        t += 10 * MS;
-    }
-    assert_eq!(sent, 3);
-    assert!(evs.contains(&Event::CommandRefused {
-        command: Px4Command::SetOffboard,
-        result: MavResult::MAV_RESULT_TEMPORARILY_REJECTED
-    }));
+    let (sent, evs) =
+        answer_mode_changes(&mut l, 10 * S, MavResult::MAV_RESULT_TEMPORARILY_REJECTED);
+    assert_eq!(sent.len(), 5, "{sent:?}");
+    assert!(
+        !evs.iter()
+            .any(|e| matches!(e, Event::CommandRefused { .. }))
+    );
+    assert!(l.entry_in_progress());
 }
 
 #[test]
@@ -609,19 +691,25 @@ fn stale_perception_becomes_zero_velocity_hold_and_recovers() {
     l.handle_frame(0, &hb).unwrap();
     l.set_velocity(VelocityCommand { v: 1.0, omega: 0.5 }, 0);
     let p = l.poll(0);
-    assert_eq!(setpoints(&p)[0].vx, 1.0);
+    assert!((speed_and_lead(setpoints(&p)[0]).0 - 1.0).abs() < 1e-6);
     let p = l.poll(200 * MS);
-    assert_eq!(setpoints(&p)[0].vx, 1.0, "at the limit it is still fresh");
+    let fresh = speed_and_lead(setpoints(&p)[0]).0;
+    assert!((fresh - 1.0).abs() < 1e-6, "at the limit it is still fresh");
     let p = l.poll(250 * MS);
     let s = setpoints(&p)[0];
-    assert_eq!((s.vx, s.yaw_rate), (0.0, 0.0));
-    assert_eq!(s.type_mask.bits(), MASK_VELOCITY_YAW_RATE);
+    assert_eq!(
+        (s.vx, s.vy, s.vz),
+        (CREEP_SPEED, 0.0, 0.0),
+        "hold: creep along the nose"
+    );
+    assert_eq!(s.type_mask.bits(), MASK_BODY_VELOCITY);
     assert!(p.events.contains(&Event::PerceptionStale {
         age_us: Some(250_000)
     }));
     l.set_velocity(VelocityCommand { v: 0.5, omega: 0.0 }, 290 * MS);
     let p = l.poll(300 * MS);
-    assert_eq!(setpoints(&p)[0].vx, 0.5);
+    let (speed, lead) = speed_and_lead(setpoints(&p)[0]);
+    assert!((speed - 0.5).abs() < 1e-6 && lead == 0.0);
     assert!(p.events.contains(&Event::PerceptionFresh));
     assert_eq!(l.stats().holds_sent, 1);
 }
@@ -630,13 +718,13 @@ fn stale_perception_becomes_zero_velocity_hold_and_recovers() {
 fn no_command_yet_means_hold() {
     let mut l = streaming(LinkConfig::default());
     let p = l.poll(0);
-    assert_eq!(setpoints(&p)[0].vx, 0.0);
+    assert_eq!(setpoints(&p)[0].vx, CREEP_SPEED);
     assert!(p.events.contains(&Event::PerceptionStale { age_us: None }));
 }
 
 #[test]
 fn nan_and_out_of_bound_commands_never_reach_the_wire() {
-    let mut l = streaming(LinkConfig::default());
+    let mut l = streaming_ardupilot(LinkConfig::default());
     let s = l.set_velocity(
         VelocityCommand {
             v: f32::NAN,
@@ -827,7 +915,7 @@ fn a_perception_time_from_another_clock_does_not_keep_a_command_alive() {
     let p = l.poll(0);
     assert_eq!(
         setpoints(&p)[0].vx,
-        0.0,
+        CREEP_SPEED,
         "far-future perception time is not fresh"
     );
     l.set_velocity(VelocityCommand { v: 1.0, omega: 0.0 }, 100 * MS);
@@ -886,4 +974,36 @@ fn memory_budget_for_firmware() {
         core::mem::size_of::<Poll>()
     );
     assert!(core::mem::size_of::<crate::wire::Codec>() <= 1024);
+}
+
+#[test]
+fn an_odometry_reset_counter_change_is_an_event() {
+    let mut l = connected(LinkConfig::default());
+    let odo = |counter: u8| {
+        let (m, mut ext) = crate::convert::odometry_message(&crate::convert::OdometryFix {
+            time_usec: 0,
+            position: [1.0, 0.0, 0.0],
+            orientation: [1.0, 0.0, 0.0, 0.0],
+            linear: [0.0; 3],
+            angular: [0.0; 3],
+            pose_covariance: [f32::NAN; 36],
+            twist_covariance: [f32::NAN; 36],
+            reset_counter: counter,
+        });
+        ext[0] = counter;
+        let mut f = ap_frame(MavMessage::ODOMETRY(m));
+        f.extensions[..3].copy_from_slice(&ext);
+        f
+    };
+    l.handle_frame(10, &odo(4)).unwrap();
+    l.handle_frame(20, &odo(4)).unwrap();
+    let p = l.poll(30);
+    assert!(
+        !p.events
+            .iter()
+            .any(|e| matches!(e, Event::OdometryReset { .. }))
+    );
+    l.handle_frame(40, &odo(5)).unwrap();
+    let p = l.poll(50);
+    assert!(p.events.contains(&Event::OdometryReset { from: 4, to: 5 }));
 }

@@ -195,7 +195,7 @@ mod tests {
     #[test]
     fn report_names_a_misconfigured_autopilot_id() {
         let r = ProbeReport {
-            endpoint: "udpout:127.0.0.1:14540".into(),
+            endpoint: "udpin:0.0.0.0:14540".into(),
             seconds: 1.0,
             autopilot_id: (1, 1),
             autopilot: None,

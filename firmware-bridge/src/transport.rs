@@ -2,9 +2,10 @@
 //!
 //! Endpoints are written as URLs:
 //! - `udpout:HOST:PORT` — send to the autopilot at HOST:PORT from an ephemeral local port
-//!   (PX4 SITL's offboard port is 14540); replies come back to that port.
+//!   (PX4 SITL listens on 14580: `udpout:127.0.0.1:14580`); replies come back to that port.
 //! - `udpin:ADDR:PORT` — listen on ADDR:PORT and answer whoever sent the latest datagram
-//!   (a telemetry radio or MAVLink router pushing to us).
+//!   (PX4 SITL sends to 14540: `udpin:0.0.0.0:14540`; a telemetry radio or MAVLink router
+//!   pushing to us).
 //! - `serial:/dev/ttyACM0:921600` — a serial device at the given baud rate, raw 8N1, no
 //!   flow control. Configured with termios through `rustix`, which needs no system library
 //!   (no libudev); Linux accepts arbitrary rates such as 921600.

@@ -17,6 +17,19 @@ pub const STX_V1: u8 = 0xFE;
 pub const HEADER_LEN: usize = 10;
 /// Largest MAVLink 2 frame: header, 255 payload bytes, CRC and signature.
 pub const MAX_FRAME_LEN: usize = HEADER_LEN + 255 + 2 + SIGNATURE_LEN;
+/// Extension bytes kept per frame (see [`Frame::extensions`]).
+pub const MAX_EXTENSION_BYTES: usize = 4;
+/// Message id of ODOMETRY, whose extensions (`reset_counter`, `estimator_type`, `quality`)
+/// the link needs and the `mavlink` crate leaves out in `no_std` builds.
+pub const ODOMETRY_ID: u32 = 331;
+/// Length of ODOMETRY's payload without its extensions.
+pub const ODOMETRY_BASE_LEN: usize = 230;
+
+/// The payload length without extensions of the messages whose extensions are carried
+/// ([`ODOMETRY_ID`] only).
+fn extension_offset(id: u32) -> Option<usize> {
+    (id == ODOMETRY_ID).then_some(ODOMETRY_BASE_LEN)
+}
 
 /// CRC-16/MCRF4XX (the X.25 checksum MAVLink uses), one byte at a time.
 pub fn crc_accumulate(crc: u16, byte: u8) -> u16 {
@@ -83,6 +96,19 @@ impl Encoder {
         signer: Option<&mut Signer>,
         t_us: u64,
     ) -> EncodedFrame {
+        self.encode_extended(msg, &[], signer, t_us)
+    }
+
+    /// Packs `msg` followed by MAVLink 2 extension bytes the `mavlink` crate does not
+    /// carry (for ODOMETRY: `reset_counter`, `estimator_type`, `quality`); `extensions` is
+    /// ignored for other messages.
+    pub fn encode_extended(
+        &mut self,
+        msg: &MavMessage,
+        extensions: &[u8],
+        signer: Option<&mut Signer>,
+        t_us: u64,
+    ) -> EncodedFrame {
         let mut f = EncodedFrame {
             buf: [0; MAX_FRAME_LEN],
             len: 0,
@@ -90,7 +116,20 @@ impl Encoder {
         let id = msg.message_id();
         let mut payload = [0u8; 255];
         // `ser` for V2 already drops trailing zero bytes (keeping at least one).
-        let n = msg.ser(MavlinkVersion::V2, &mut payload).min(255);
+        let mut n = msg.ser(MavlinkVersion::V2, &mut payload).min(255);
+        if let Some(base) = extension_offset(id)
+            && extensions.iter().any(|&b| b != 0)
+        {
+            // The base payload is zero-padded back to its full length, the extensions
+            // appended, and trailing zeros dropped again (MAVLink 2 truncation).
+            let ext = &extensions[..extensions.len().min(255 - base)];
+            payload[n..base].fill(0);
+            payload[base..base + ext.len()].copy_from_slice(ext);
+            n = base + ext.len();
+            while n > 1 && payload[n - 1] == 0 {
+                n -= 1;
+            }
+        }
         let b = &mut f.buf;
         b[0] = STX_V2;
         b[1] = n as u8;
@@ -129,6 +168,9 @@ pub struct Frame {
     pub message: MavMessage,
     /// Whether the frame was signed, and if so whether the signature checked out.
     pub signature: SignatureCheck,
+    /// The first extension bytes of messages whose extensions the `mavlink` crate drops
+    /// (ODOMETRY: `reset_counter`, `estimator_type`, `quality`), zero when absent.
+    pub extensions: [u8; MAX_EXTENSION_BYTES],
 }
 
 /// Counters of what the parser skipped; every byte it drops is counted somewhere.
@@ -314,6 +356,14 @@ impl FrameParser {
                 _ => {}
             }
             let parsed = MavMessage::parse(MavlinkVersion::V2, id, &self.buf[HEADER_LEN..crc_end]);
+            let mut extensions = [0u8; MAX_EXTENSION_BYTES];
+            if let Some(base) = extension_offset(id)
+                && plen > base
+            {
+                let k = (plen - base).min(MAX_EXTENSION_BYTES);
+                extensions[..k]
+                    .copy_from_slice(&self.buf[HEADER_LEN + base..HEADER_LEN + base + k]);
+            }
             self.drop_front(total);
             match parsed {
                 Ok(message) => {
@@ -324,6 +374,7 @@ impl FrameParser {
                         sequence: seq,
                         message,
                         signature,
+                        extensions,
                     });
                 }
                 Err(_) => {
@@ -381,6 +432,12 @@ impl Codec {
     /// Packs (and signs) `msg` at link time `t_us`.
     pub fn encode(&mut self, t_us: u64, msg: &MavMessage) -> EncodedFrame {
         self.encoder.encode(msg, self.signer.as_mut(), t_us)
+    }
+
+    /// Packs `msg` with extension bytes (see [`Encoder::encode_extended`]).
+    pub fn encode_extended(&mut self, t_us: u64, msg: &MavMessage, ext: &[u8]) -> EncodedFrame {
+        self.encoder
+            .encode_extended(msg, ext, self.signer.as_mut(), t_us)
     }
 
     /// Finds every frame in `bytes` (continuing any frame split across calls).

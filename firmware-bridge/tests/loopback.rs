@@ -159,13 +159,20 @@ fn whole_sequence_reaches_offboard_armed_with_pose_and_rates() {
         (17.0..=23.0).contains(&rate),
         "setpoint rate {rate} Hz, configured 20"
     );
-    let v = server
-        .with(|s| s.commanded_velocity())
-        .expect("commanded in OFFBOARD and armed");
+    let t = b.now_us();
     assert!(
-        (v.v - 0.7).abs() < 1e-6 && (v.omega - 0.25).abs() < 1e-6,
-        "{v:?}"
+        server.with(|s| s.commanded_velocity(t)).is_some(),
+        "driven in OFFBOARD and armed"
     );
+    // What PX4's rover follows: a body velocity of length v, led by the turn.
+    let (sp, _) = server.with(|s| s.last_setpoint().cloned()).unwrap();
+    let lead = subtrack_bridge::profile::px4_rover_lead(
+        0.25,
+        &subtrack_bridge::Px4RoverGains::default(),
+        0.05,
+    );
+    assert!((sp.vx.hypot(sp.vy) - 0.7).abs() < 1e-6, "{sp:?}");
+    assert!((sp.vy.atan2(sp.vx) - lead).abs() < 1e-6, "{sp:?}");
     let pose = b.link().pose().expect("pose from ODOMETRY").pose;
     assert!(
         (pose.x - 3.0).abs() < 1e-4 && (pose.y + 1.0).abs() < 1e-4 && (pose.yaw - 0.4).abs() < 1e-4,
@@ -213,7 +220,7 @@ fn heartbeat_loss_is_reported_and_motion_commands_stop() {
 }
 
 #[test]
-fn refused_mode_change_is_reported_and_not_retried() {
+fn denied_mode_change_is_retried_with_back_off() {
     let server = SimServer::start(SimConfig::default(), 0);
     server.with(|s| s.refuse_mode_changes(Some(MavResult::MAV_RESULT_DENIED)));
     let mut b = bridge(&server, LinkConfig::default());
@@ -222,17 +229,20 @@ fn refused_mode_change_is_reported_and_not_retried() {
     b.link_mut().start_streaming(t).unwrap();
     b.link_mut().request_offboard().unwrap();
     let events = run_until(&mut b, Duration::from_secs(4), |_, ev| {
-        ev.iter().any(|e| matches!(e, Event::CommandRefused { .. }))
+        ev.iter()
+            .any(|e| matches!(e, Event::CommandRetrying { .. }))
     });
     assert!(
-        events.contains(&Event::CommandRefused {
+        events.contains(&Event::CommandRetrying {
             command: Px4Command::SetOffboard,
-            result: MavResult::MAV_RESULT_DENIED
+            result: MavResult::MAV_RESULT_DENIED,
+            retry_in_us: 500_000,
         }),
         "{events:?}"
     );
-    run_until(&mut b, Duration::from_millis(700), |_, _| false);
-    assert_eq!(server.with(|s| s.stats().commands), 1);
+    // Retried after 0.5 s, then 1 s: three sends in 1.7 s, never at the poll rate.
+    run_until(&mut b, Duration::from_millis(1700), |_, _| false);
+    assert_eq!(server.with(|s| s.stats().commands), 3);
     assert_eq!(b.link().state(), LinkState::Streaming);
     assert!(!server.with(|s| s.mode().is_offboard()));
 }

@@ -31,7 +31,11 @@ fn python() -> PathBuf {
         .stderr(Stdio::null())
         .status()
         .is_ok_and(|s| s.success());
-    assert!(ok, "pymavlink interop needs Python with pymavlink at {}", py.display());
+    assert!(
+        ok,
+        "pymavlink interop needs Python with pymavlink at {}",
+        py.display()
+    );
     py
 }
 
@@ -222,16 +226,18 @@ fn pymavlink_decodes_our_signed_stream_and_drives_the_offboard_sequence() {
     let hb_rate = f(&s["rates"]["HEARTBEAT"]);
     assert!((0.9..=1.1).contains(&hb_rate), "heartbeat {hb_rate} Hz");
 
+    // The PX4-rover mapping: a body velocity of length v = 0.6 pointing
+    // ω·(1/RO_YAW_P + T/2) to the left (FRD −y) for a CCW ω = 0.3, every component used.
     let sp = &s["setpoint"];
     assert_eq!(sp["coordinate_frame"], 8, "MAV_FRAME_BODY_NED");
-    assert_eq!(sp["type_mask"], 1479);
-    assert!((f(&sp["vx"]) - 0.6).abs() < 1e-6);
-    assert_eq!(f(&sp["vy"]), 0.0);
+    assert_eq!(sp["type_mask"], 3527);
+    let (vx, vy) = (f(&sp["vx"]), f(&sp["vy"]));
+    assert!((vx.hypot(vy) - 0.6).abs() < 1e-6, "{sp}");
+    let g = subtrack_bridge::Px4RoverGains::default();
+    let lead = -0.3 * (1.0 / f64::from(g.yaw_p) + 0.025);
+    assert!((vy.atan2(vx) - lead).abs() < 1e-6, "{sp}");
     assert_eq!(f(&sp["vz"]), 0.0);
-    assert!(
-        (f(&sp["yaw_rate"]) + 0.3).abs() < 1e-6,
-        "CCW ω = 0.3 is FRD yaw_rate −0.3"
-    );
+    assert_eq!(s["dropped_setpoints"], 0, "PX4 took every setpoint");
     assert_eq!(
         (sp["target_system"].clone(), sp["target_component"].clone()),
         (1.into(), 1.into())
@@ -247,7 +253,12 @@ fn pymavlink_decodes_our_signed_stream_and_drives_the_offboard_sequence() {
     let cmds = s["commands"].as_array().unwrap();
     let set_mode: Vec<_> = cmds.iter().filter(|c| c["command"] == 176).collect();
     let arm: Vec<_> = cmds.iter().filter(|c| c["command"] == 400).collect();
-    assert_eq!(set_mode.len(), 1, "{cmds:?}");
+    // One mode change, or two when the peer judged the stream a few ms short of its
+    // second (TEMPORARILY_REJECTED, retried after the 0.5 s back-off, not at once).
+    assert!((1..=2).contains(&set_mode.len()), "{cmds:?}");
+    if let [a, b] = set_mode[..] {
+        assert!(f(&b["t"]) - f(&a["t"]) > 0.45, "{cmds:?}");
+    }
     assert_eq!(
         (f(&set_mode[0]["param1"]), f(&set_mode[0]["param2"])),
         (1.0, 6.0)
@@ -318,7 +329,7 @@ fn unsigned_pymavlink_is_rejected_when_signing_is_required() {
 }
 
 #[test]
-fn refused_mode_change_from_pymavlink_is_reported() {
+fn denied_mode_change_from_pymavlink_is_retried_with_back_off() {
     let peer = Peer::start(&["--refuse-mode", "2"]);
     let mut b = Bridge::open(&peer.endpoint(), LinkConfig::default()).unwrap();
     let cmd = VelocityCommand { v: 0.2, omega: 0.0 };
@@ -335,7 +346,7 @@ fn refused_mode_change_from_pymavlink_is_reported() {
         refused = ev.iter().any(|e| {
             matches!(
                 e,
-                Event::CommandRefused {
+                Event::CommandRetrying {
                     command: Px4Command::SetOffboard,
                     ..
                 }
@@ -343,13 +354,22 @@ fn refused_mode_change_from_pymavlink_is_reported() {
         });
     }
     assert!(refused);
+    run_until(&mut b, Duration::from_millis(2000), cmd, |_| false);
     assert_eq!(b.link().state(), LinkState::Streaming);
     drop(b);
     let s = peer.finish();
-    assert_eq!(
-        s["commands"].as_array().unwrap().len(),
-        1,
-        "refusal is final: no retries"
+    // Retried after 0.5 s, then after 1 s, 2 s …: never at the poll rate.
+    let times: Vec<f64> = s["commands"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| f(&c["t"]))
+        .collect();
+    assert!((3..=4).contains(&times.len()), "{times:?}");
+    let gaps: Vec<f64> = times.windows(2).map(|w| w[1] - w[0]).collect();
+    assert!(
+        (0.4..0.7).contains(&gaps[0]) && (0.9..1.2).contains(&gaps[1]),
+        "{gaps:?}"
     );
 }
 
@@ -395,4 +415,77 @@ fn probe_describes_a_pymavlink_autopilot() {
         assert!(text.contains(needle), "missing '{needle}' in:\n{text}");
     }
     drop(peer.finish());
+}
+
+/// pymavlink decodes the ODOMETRY we send PX4, extensions included: the frame, the
+/// estimator type PX4's receiver requires (VISION) and the reset counter.
+#[test]
+fn pymavlink_decodes_our_odometry_with_its_extensions() {
+    use subtrack_bridge::convert::{OdometryFix, odometry_message};
+    use subtrack_bridge::wire::Codec;
+    let mut codec = Codec::new(1, 191, None);
+    let mut hex_frames = Vec::new();
+    for (k, counter) in [0u8, 0, 7].into_iter().enumerate() {
+        let fix = OdometryFix {
+            time_usec: 1_000 + k as u64,
+            position: [1.5, 2.0, 0.25],
+            orientation: [0.5f32.cos(), 0.0, 0.0, 0.5f32.sin()],
+            linear: [0.6, 0.0, 0.0],
+            angular: [0.0, 0.0, 0.3],
+            pose_covariance: core::array::from_fn(|i| if i % 7 == 0 { 0.01 } else { 0.0 }),
+            twist_covariance: [f32::NAN; 36],
+            reset_counter: counter,
+        };
+        let (m, ext) = odometry_message(&fix);
+        let f = codec.encode_extended(
+            k as u64,
+            &subtrack_bridge::common::MavMessage::ODOMETRY(m),
+            &ext,
+        );
+        hex_frames.push(hex(f.as_bytes()));
+    }
+    let script = r#"
+import json, os, sys
+os.environ["MAVLINK20"] = "1"
+from pymavlink.dialects.v20 import common as mav
+m = mav.MAVLink(None)
+out = []
+for line in sys.stdin:
+    for msg in m.parse_buffer(bytes.fromhex(line.strip())) or []:
+        d = msg.to_dict()
+        out.append({k: d[k] for k in ("mavpackettype", "x", "y", "z", "q", "yawspeed", "frame_id",
+                    "child_frame_id", "reset_counter", "estimator_type", "pose_covariance")})
+print(json.dumps(out))
+"#;
+    let mut child = Command::new(python())
+        .args(["-c", script])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    {
+        use std::io::Write;
+        let mut stdin = child.stdin.take().unwrap();
+        writeln!(stdin, "{}", hex_frames.join("\n")).unwrap();
+    }
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success());
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let msgs = v.as_array().unwrap();
+    assert_eq!(msgs.len(), 3, "{v}");
+    let m = &msgs[0];
+    assert_eq!(m["mavpackettype"], "ODOMETRY");
+    assert_eq!(m["frame_id"], 20, "MAV_FRAME_LOCAL_FRD");
+    assert_eq!(m["child_frame_id"], 12, "MAV_FRAME_BODY_FRD");
+    assert_eq!(m["estimator_type"], 2, "MAV_ESTIMATOR_TYPE_VISION");
+    assert_eq!(
+        (f(&m["x"]), f(&m["y"]), f(&m["z"])),
+        (1.5, -2.0, -0.25),
+        "FLU -> FRD"
+    );
+    assert!((f(&m["yawspeed"]) + 0.3).abs() < 1e-6);
+    assert!((f(&m["pose_covariance"][0]) - 0.01).abs() < 1e-9);
+    assert!((f(&m["pose_covariance"][6]) - 0.01).abs() < 1e-9, "y-y");
+    assert_eq!(msgs[1]["reset_counter"], 0);
+    assert_eq!(msgs[2]["reset_counter"], 7);
 }

@@ -33,10 +33,12 @@ use std::net::UdpSocket;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 use subtrack_bridge::bridge::Bridge;
-use subtrack_bridge::sim::{SimAutopilot, SimConfig};
+use subtrack_bridge::sim::{SimAutopilot, SimConfig, SimFirmware};
 use subtrack_bridge::transport::{Endpoint, Transport, TransportError, Udp};
 use subtrack_bridge::wire::Codec;
-use subtrack_bridge::{Event as LinkEvent, Link, LinkConfig, LinkState, VelocityCommand};
+use subtrack_bridge::{
+    AutopilotKind, Event as LinkEvent, Link, LinkConfig, LinkState, Profile, VelocityCommand,
+};
 use subtrack_core::Pose2;
 use subtrack_core::frames::SensorRig;
 use subtrack_core::nmpc::NmpcParams;
@@ -61,6 +63,8 @@ pub const TOPIC_ODOM: &str = "/odom";
 pub const TOPIC_CYCLE: &str = "/subtrack/sim/cycle";
 /// Topic of the simulation's ground truth (JSON), for scoring replays.
 pub const TOPIC_TRUTH: &str = "/subtrack/sim/truth";
+/// Topic of the MAVLink link's events (JSON: refusals, acks, failsafes, heartbeat loss).
+pub const TOPIC_LINK_EVENTS: &str = "/subtrack/link/events";
 
 /// Why a run failed to complete.
 #[derive(Debug, Error)]
@@ -143,6 +147,8 @@ pub struct RunOutcome {
     pub markers: Vec<Marker>,
     /// The log's bytes, for [`LogTarget::Memory`].
     pub log: Option<Vec<u8>>,
+    /// Every event of the MAVLink link, with its simulation time in seconds.
+    pub link_events: Vec<(f64, String)>,
 }
 
 impl RunOutcome {
@@ -201,7 +207,7 @@ struct MavLoop {
 const RECV_TIMEOUT: Duration = Duration::from_secs(2);
 
 impl MavLoop {
-    fn new(loss: f64, rng: Rng) -> Result<Self, SimError> {
+    fn new(loss: f64, rng: Rng, kind: AutopilotKind) -> Result<Self, SimError> {
         let ap_sock = UdpSocket::bind("127.0.0.1:0").map_err(io_err("bind autopilot socket"))?;
         let ap_addr = ap_sock.local_addr().map_err(io_err("autopilot address"))?;
         let companion = Udp::out(ap_addr).map_err(io_err("open companion socket"))?;
@@ -216,14 +222,19 @@ impl MavLoop {
             .map_err(io_err("socket timeout"))?;
         let cfg = LinkConfig {
             arm: true,
+            profile: Profile::new(kind),
             ..LinkConfig::default()
         };
         let link = Link::new(cfg).map_err(|e| SimError::Config(format!("link: {e}")))?;
+        let firmware = match kind {
+            AutopilotKind::Px4Rover => SimFirmware::Px4Rover,
+            AutopilotKind::ArduPilotRover => SimFirmware::ArduPilotRover,
+        };
         Ok(Self {
             codec: Codec::new(cfg.system_id, cfg.component_id, cfg.signing),
             link,
             companion,
-            ap: SimAutopilot::new(SimConfig::default()),
+            ap: SimAutopilot::new(SimConfig::for_firmware(firmware)),
             ap_sock,
             loss,
             rng,
@@ -294,11 +305,18 @@ enum Plant {
     },
     External {
         bridge: Box<Bridge>,
-        /// Where the autopilot's local origin sits in the mine (position, yaw).
-        origin: (V2, f64),
+        /// Where the autopilot's local origin sits in the mine (position, yaw): set from
+        /// its first pose fix, which is placed at the route's start (`start`), so the
+        /// autopilot's own start pose and heading count, not an assumed origin.
+        origin: Option<(V2, f64)>,
+        /// The robot's start in the mine.
+        start: (V2, f64),
         pose: (V2, f64),
         v: f64,
         prev: Option<(u64, V2, f64)>,
+        /// How far the bridge's real-time clock is ahead of the simulation's (it runs
+        /// ahead when rendering is slower than real time), µs.
+        ahead_us: u64,
     },
 }
 
@@ -315,6 +333,14 @@ impl Plant {
             Plant::External { bridge, .. } => bridge.link(),
         }
     }
+    /// A simulation time on the link's clock: the same in the simulation; shifted by how
+    /// far real time has run ahead with an external autopilot.
+    fn link_time(&self, sim_us: u64) -> u64 {
+        match self {
+            Plant::Sim { .. } => sim_us,
+            Plant::External { ahead_us, .. } => sim_us + ahead_us,
+        }
+    }
     /// The MAVLink exchange for the tick starting at `t_us`.
     fn exchange(&mut self, t_us: u64, silent: bool) -> Result<Vec<LinkEvent>, SimError> {
         match self {
@@ -327,9 +353,12 @@ impl Plant {
                 ));
                 mav.tick(t_us)
             }
-            Plant::External { bridge, .. } => {
+            Plant::External {
+                bridge, ahead_us, ..
+            } => {
                 // Real time: step the bridge until its clock reaches the tick's end.
                 let mut events = Vec::new();
+                *ahead_us = bridge.now_us().saturating_sub(t_us + TICK_US);
                 loop {
                     let now = bridge.now_us();
                     if now >= t_us + TICK_US {
@@ -346,14 +375,14 @@ impl Plant {
             }
         }
     }
-    /// Advances the vehicle one tick; true while it is under offboard control.
-    fn advance(&mut self) -> bool {
+    /// Advances the vehicle one tick from `t_us`; true while it is under offboard control.
+    fn advance(&mut self, t_us: u64) -> bool {
         let dt = TICK_US as f64 * 1e-6;
         match self {
             Plant::Sim {
                 mav, vehicle, odom, ..
             } => {
-                let cmd = mav.ap.commanded_velocity();
+                let cmd = mav.ap.commanded_velocity(t_us);
                 let c = cmd.unwrap_or_default();
                 vehicle.step(f64::from(c.v), f64::from(c.omega), dt);
                 odom.step(vehicle.v, vehicle.omega, dt);
@@ -362,12 +391,18 @@ impl Plant {
             Plant::External {
                 bridge,
                 origin,
+                start,
                 pose,
                 v,
                 prev,
+                ..
             } => {
                 if let Some(fix) = bridge.link().pose() {
                     let local = V2::new(f64::from(fix.pose.x), f64::from(fix.pose.y));
+                    let origin = *origin.get_or_insert_with(|| {
+                        let yaw = wrap(start.1 - f64::from(fix.pose.yaw));
+                        (start.0 - local.rotate(yaw), yaw)
+                    });
                     let p = origin.0 + local.rotate(origin.1);
                     let yaw = wrap(origin.1 + f64::from(fix.pose.yaw));
                     if let Some((at, p0, _)) = *prev
@@ -393,10 +428,15 @@ impl Plant {
     fn odom(&self) -> (V2, f64) {
         match self {
             Plant::Sim { odom, .. } => (odom.position, odom.yaw),
-            Plant::External { origin, pose, .. } => (
-                (pose.0 - origin.0).rotate(-origin.1),
-                wrap(pose.1 - origin.1),
-            ),
+            Plant::External {
+                origin,
+                start,
+                pose,
+                ..
+            } => {
+                let (o, oy) = origin.unwrap_or(*start);
+                ((pose.0 - o).rotate(-oy), wrap(pose.1 - oy))
+            }
         }
     }
     fn jump_odom(&mut self, by: V2, dyaw: f64) {
@@ -559,13 +599,24 @@ pub fn pipeline_config(lidar: &crate::lidar::LidarConfig) -> PipelineConfig {
     }
 }
 
-/// Runs one scenario to the end against the simulated PX4.
+/// Runs one scenario to the end against the simulated PX4 rover (the paper's robot).
 pub fn run(scn: &Scenario, opts: &SimOptions) -> Result<RunOutcome, SimError> {
-    run_with(scn, opts, None)
+    run_with(scn, opts, None, AutopilotKind::Px4Rover)
+}
+
+/// Runs one scenario to the end against the simulated autopilot of `kind`, the link
+/// configured with the same profile.
+pub fn run_with_autopilot(
+    scn: &Scenario,
+    opts: &SimOptions,
+    kind: AutopilotKind,
+) -> Result<RunOutcome, SimError> {
+    run_with(scn, opts, None, kind)
 }
 
 /// Runs a scenario in real time against an external autopilot (PX4 SITL or a robot)
-/// at `url` (`udpout:HOST:PORT`, `udpin:ADDR:PORT`): the vehicle pose comes from the
+/// at `url` (`udpout:HOST:PORT`, `udpin:ADDR:PORT`), with the link configured as `link`
+/// (the `[mavlink]` and `[autopilot]` sections: arming only if set): the vehicle pose comes from the
 /// autopilot's telemetry, its local origin placed at the route's start behind the
 /// person, facing along the route, and the sensors are rendered from it. Faults that
 /// act on the simulated autopilot (packet loss, link loss, odometry jump) do not
@@ -574,6 +625,7 @@ pub fn run_external(
     scn: &Scenario,
     seed: u64,
     url: &str,
+    link: LinkConfig,
     dir: Option<&Path>,
 ) -> Result<RunOutcome, SimError> {
     let log = match dir {
@@ -583,7 +635,12 @@ pub fn run_external(
         }
         None => LogTarget::None,
     };
-    let out = run_with(scn, &SimOptions { seed, log }, Some(url))?;
+    let out = run_with(
+        scn,
+        &SimOptions { seed, log },
+        Some((url, link)),
+        link.profile.kind,
+    )?;
     if let Some(d) = dir {
         write_reports(scn, &out, d)?;
     }
@@ -593,7 +650,8 @@ pub fn run_external(
 fn run_with(
     scn: &Scenario,
     opts: &SimOptions,
-    external: Option<&str>,
+    external: Option<(&str, LinkConfig)>,
+    kind: AutopilotKind,
 ) -> Result<RunOutcome, SimError> {
     let wall0 = Instant::now();
     let mut stages = Stages::default();
@@ -618,8 +676,12 @@ fn run_with(
     let PipelineConfig {
         fusion,
         events: event_params,
-        nmpc,
+        mut nmpc,
     } = pipeline_config(&lidar);
+    if !kind.allows_reverse() {
+        // The PX4 rover cannot reverse: the controller plans forward speeds only.
+        nmpc.v_min = nmpc.v_min.max(0.0);
+    }
     let standoff = STANDOFF_M;
     let reverse_speed = f64::from(-nmpc.v_min).max(0.0);
     let events = PacketDetector::new(event_params);
@@ -648,27 +710,25 @@ fn run_with(
         .unwrap_or(0.0);
     let mut plant = match external {
         None => Plant::Sim {
-            mav: Box::new(MavLoop::new(loss, root.fork(2))?),
+            mav: Box::new(MavLoop::new(loss, root.fork(2), kind)?),
             vehicle: Vehicle::new(start, yaw0, vparams),
             odom: Odometry::new(start, yaw0, root.fork(1)),
         },
-        Some(url) => {
+        Some((url, cfg)) => {
             let endpoint: Endpoint = url
                 .parse()
                 .map_err(|e: TransportError| SimError::Config(e.to_string()))?;
-            let cfg = LinkConfig {
-                arm: true,
-                ..LinkConfig::default()
-            };
             Plant::External {
                 bridge: Box::new(
                     Bridge::open(&endpoint, cfg)
                         .map_err(|e| SimError::Config(format!("autopilot {url}: {e}")))?,
                 ),
-                origin: (start, yaw0),
+                origin: None,
+                start: (start, yaw0),
                 pose: (start, yaw0),
                 v: 0.0,
                 prev: None,
+                ahead_us: 0,
             }
         }
     };
@@ -777,7 +837,19 @@ fn run_with(
                 }
                 _ => {}
             }
-            link_log.push((t, format!("{e:?}")));
+            if let Some(w) = writer.as_mut() {
+                let msg = serde_json::json!({ "t_us": t_us, "event": e.to_string() });
+                stages.time("log", || {
+                    w.write_json(
+                        TOPIC_LINK_EVENTS,
+                        "subtrack.LinkEvent",
+                        LINK_EVENT_SCHEMA,
+                        (t_us + EPOCH_US) * 1000,
+                        &msg,
+                    )
+                })?;
+            }
+            link_log.push((t, e.to_string()));
         }
         // Retry an entry that was refused while the stream was too young.
         if plant.link().state() == LinkState::Streaming && !plant.link().entry_in_progress() {
@@ -812,7 +884,7 @@ fn run_with(
             last_fix = Some((fix.at_us, fix.pose));
         }
         // 2. The vehicle.
-        if stages.time("vehicle", || plant.advance()) {
+        if stages.time("vehicle", || plant.advance(t_us)) {
             offboard_ticks += 1;
         }
         let (robot_now, robot_yaw, _) = plant.truth();
@@ -1056,12 +1128,14 @@ fn run_with(
         }
         if let Some(c) = cycles.last() {
             let cmd = c.control.command;
+            // The perception time on the link's clock: one clock for both.
+            let at = plant.link_time(c.t_us.saturating_sub(EPOCH_US));
             plant.link().set_velocity(
                 VelocityCommand {
                     v: cmd.v,
                     omega: cmd.omega,
                 },
-                c.t_us.saturating_sub(EPOCH_US),
+                at,
             );
         }
         if let Some(w) = writer.as_mut()
@@ -1151,9 +1225,12 @@ fn run_with(
         cycles: scored,
         markers,
         log,
+        link_events: link_log,
     })
 }
 
+const LINK_EVENT_SCHEMA: &str =
+    r#"{"type":"object","properties":{"t_us":{"type":"integer"},"event":{"type":"string"}}}"#;
 const CYCLE_SCHEMA: &str = r#"{"type":"object","properties":{"t_us":{"type":"integer"},"case":{"type":"string"},"target":{"type":["array","null"],"items":{"type":"number"}},"fused":{"type":"boolean"},"v":{"type":"number"},"omega":{"type":"number"},"status":{"type":"string"}}}"#;
 const TRUTH_SCHEMA: &str = r#"{"type":"object","properties":{"t_us":{"type":"integer"},"robot":{"type":"array","items":{"type":"number"}},"person":{"type":"array","items":{"type":"number"}},"bands_centroid":{"type":"array","items":{"type":"number"}}}}"#;
 

@@ -37,7 +37,7 @@ fn fake_sitl(stop: Arc<AtomicBool>) -> (u16, std::thread::JoinHandle<f64>) {
             }
             let dt = (t - last) as f64 * 1e-6;
             last = t;
-            let c = ap.commanded_velocity().unwrap_or_default();
+            let c = ap.commanded_velocity(t).unwrap_or_default();
             let p0 = v.position;
             v.step(f64::from(c.v), f64::from(c.omega), dt);
             driven += p0.dist(v.position);
@@ -66,6 +66,10 @@ fn follows_through_an_external_autopilot() {
         &scenario::smoke(),
         5,
         &format!("udpout:127.0.0.1:{port}"),
+        subtrack_bridge::LinkConfig {
+            arm: true,
+            ..Default::default()
+        },
         None,
     )
     .expect("run");

@@ -5,7 +5,7 @@ use std::time::Duration;
 use anyhow::{Context, Result, bail};
 use subtrack_bridge::link::LinkConfig;
 use subtrack_bridge::transport::Endpoint;
-use subtrack_bridge::{SigningConfig, SigningKey};
+use subtrack_bridge::{AutopilotKind, Profile, Px4RoverGains, SigningConfig, SigningKey};
 use subtrack_config::RobotConfig;
 
 /// MAVLink subcommands.
@@ -49,12 +49,28 @@ pub fn link_config(cfg: &RobotConfig) -> Result<LinkConfig> {
         heartbeat_stale_us: (f64::from(m.heartbeat_stale_s) * 1e6) as u64,
         perception_timeout_us: (f64::from(m.perception_stale_s) * 1e6) as u64,
         arm: m.arm,
+        rearm_after_reboot: cfg.autopilot.rearm_after_reboot,
+        profile: profile(&cfg.autopilot),
         signing,
         ..LinkConfig::default()
     };
     lc.validate()
         .map_err(|e| anyhow::anyhow!("mavlink configuration: {e}"))?;
     Ok(lc)
+}
+
+/// The link's autopilot profile from `[autopilot]`.
+pub fn profile(a: &subtrack_config::Autopilot) -> Profile {
+    Profile {
+        kind: match a.kind {
+            subtrack_config::AutopilotKind::Px4Rover => AutopilotKind::Px4Rover,
+            subtrack_config::AutopilotKind::ArdupilotRover => AutopilotKind::ArduPilotRover,
+        },
+        px4_rover: Px4RoverGains {
+            yaw_p: a.yaw_p,
+            yaw_rate_limit: a.yaw_rate_limit_deg_s.to_radians(),
+        },
+    }
 }
 
 /// Runs the subcommand.

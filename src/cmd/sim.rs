@@ -2,6 +2,7 @@
 
 use anyhow::Context;
 use std::path::PathBuf;
+use subtrack_config::RobotConfig;
 use subtrack_hil::{harness, scenario};
 
 /// Arguments of `subtrack sim`.
@@ -18,7 +19,9 @@ pub struct Args {
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Drive an external autopilot (e.g. PX4 SITL) instead of the simulated one:
-    /// `udpout:HOST:PORT` or `udpin:ADDR:PORT`.
+    /// `udpin:0.0.0.0:14540` (PX4 SITL sends there) or `udpout:HOST:PORT`; the link
+    /// follows the config's `[mavlink]` and `[autopilot]` (arming only with `arm = true`).
+    /// Without it the simulation uses the shipped defaults, whatever the config says.
     #[arg(long, value_name = "URL")]
     autopilot: Option<String>,
     /// Folder for run.mcap, report.svg and metrics.json (none written without it).
@@ -43,8 +46,8 @@ pub fn print_checks(out: &harness::RunOutcome) -> std::io::Result<()> {
     Ok(())
 }
 
-/// Runs the chosen scenario (or lists them).
-pub fn run(args: Args) -> anyhow::Result<()> {
+/// Runs the chosen scenario (or lists them); `cfg` sets the link to an external autopilot.
+pub fn run(args: Args, cfg: &RobotConfig) -> anyhow::Result<()> {
     if args.list {
         for s in scenario::all() {
             outln!(
@@ -62,8 +65,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         format!("no scenario '{name}'; known: {}", names.join(", "))
     })?;
     let out = match (&args.autopilot, &args.out) {
-        (Some(url), dir) => harness::run_external(&scn, args.seed, url, dir.as_deref())
-            .with_context(|| format!("running {name} against {url}"))?,
+        (Some(url), dir) => {
+            let link = crate::cmd::mavlink::link_config(cfg)?;
+            let out = harness::run_external(&scn, args.seed, url, link, dir.as_deref())
+                .with_context(|| format!("running {name} against {url}"))?;
+            for (t, e) in &out.link_events {
+                outln!("link {t:8.3} s  {e}")?;
+            }
+            out
+        }
         (None, Some(dir)) => harness::run_to_dir(&scn, args.seed, dir)
             .with_context(|| format!("simulating {name} into {}", dir.display()))?,
         (None, None) => harness::run(
