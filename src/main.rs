@@ -43,6 +43,9 @@ enum Command {
     /// Talk to the autopilot over MAVLink 2 (`probe` a new robot first).
     #[command(subcommand)]
     Mavlink(cmd::mavlink::Command),
+    /// Open the live sensors of `[inputs]`: rates, losses, latency; `--record` a ROS 2 MCAP.
+    #[command(subcommand)]
+    Sensors(cmd::sensors::Command),
 }
 
 fn main() -> ExitCode {
@@ -59,6 +62,7 @@ fn main() -> ExitCode {
             Command::Nmpc(a) => cmd::nmpc::run(a),
             Command::Config(c) => cmd::config::run(c, &cfg),
             Command::Mavlink(c) => cmd::mavlink::run(c, &cfg),
+            Command::Sensors(c) => cmd::sensors::run(c, &cfg),
         });
     // Exit codes: docs/cli.md.
     output::exit(result)

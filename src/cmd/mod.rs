@@ -7,4 +7,5 @@ pub mod lidar;
 pub mod mavlink;
 pub mod nmpc;
 pub mod replay;
+pub mod sensors;
 pub mod sim;

@@ -194,11 +194,21 @@ def cloud(i, rows, cols):
         data=list(pseudo_bytes(rows * cols * step, i)), is_dense=True)
 
 
+def evt3(i, n):
+    """n valid EVT 3.0 events (TIME_HIGH, then TIME_LOW, ADDR_Y, ADDR_X per event) on
+    the 1280x720 sensor, as little-endian 16-bit words."""
+    words = [(0x8 << 12) | (i & 0xFFF)]
+    for k in range(n):
+        y, x, pol = (i * 7 + k * 13) % 720, (i * 31 + k * 101) % 1280, k & 1
+        words += [(0x6 << 12) | ((k * 3) & 0xFFF), y, (0x2 << 12) | (pol << 11) | x]
+    return struct.pack("<%dH" % len(words), *words)
+
+
 def events(i):
     return EventPacket(
         header=Header(stamp(1_700_000_000_000_000_000 + i * 4_000_000), "event_cam"),
         height=720, width=1280, seq=i, time_base=0, encoding="evt3",
-        is_bigendian=False, events=list(pseudo_bytes(2 * (1000 + 17 * i), 1000 + i)))
+        is_bigendian=False, events=list(evt3(i, 300 + 7 * i)))
 
 
 def odometry(i):
@@ -269,6 +279,8 @@ def publish(args):
         "/event_camera/events": (EventPacket, events),
         "/odom": (Odometry, odometry),
     }
+    if args.topics:
+        makers = {t: m for t, m in makers.items() if t in args.topics.split(",")}
     writers = {t: DataWriter(dp, Topic(dp, "rt" + t, ty), qos=SENSOR_QOS)
                for t, (ty, _) in makers.items()}
     if args.wait_match:
@@ -314,6 +326,7 @@ def main():
     ap.add_argument("--linger-ms", type=float, default=500.0)
     ap.add_argument("--rows", type=int, default=32)
     ap.add_argument("--cols", type=int, default=256)
+    ap.add_argument("--topics", default="", help="comma-separated subset of the ROS topics")
     ap.add_argument("--no-wait-match", dest="wait_match", action="store_false")
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--expect", type=int, default=5)

@@ -1,0 +1,13 @@
+#![doc = include_str!("../README.md")]
+#![forbid(unsafe_code)]
+#![warn(missing_docs)]
+
+mod error;
+pub mod input;
+pub mod listen;
+pub mod ouster;
+pub mod stats;
+
+pub use error::LiveError;
+pub use input::{InputPlan, Sample, SourcePlan, plan};
+pub use listen::{ListenOptions, ListenReport, listen};
