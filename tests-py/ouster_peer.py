@@ -1,5 +1,6 @@
 """ouster-sdk as the independent peer of subtrack's Ouster decoder
-(host-perception/tests/ouster_peer.rs, ouster_udp.rs).
+(host-perception/tests/ouster_peer.rs, ouster_udp.rs), run with
+.venv-ouster/bin/python (tests-py/ouster-requirements.txt).
 
   ouster_peer.py frames META PCAP OUT   decode PCAP with ouster-sdk's own pcap reader
                                         and FrameBatcher (as its StreamDigest does); write

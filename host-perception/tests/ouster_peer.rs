@@ -22,7 +22,7 @@ fn peer_frames(meta: &str, pcap: &str) -> (Vec<HashMap<String, String>>, PathBuf
     std::fs::create_dir_all(&dir).unwrap();
     let prefix = dir.join(pcap.replace('.', "_") + &meta.replace('.', "_"));
     let script = subtrack_testkit::workspace_root().join("tests-py/ouster_peer.py");
-    let out = std::process::Command::new(subtrack_testkit::python())
+    let out = std::process::Command::new(ouster_python())
         .arg(script)
         .arg("frames")
         .arg(data(meta).unwrap())

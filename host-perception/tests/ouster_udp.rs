@@ -69,7 +69,7 @@ fn scratch(name: &str) -> PathBuf {
 
 fn peer(args: &[&std::ffi::OsStr]) {
     let script = subtrack_testkit::workspace_root().join("tests-py/ouster_peer.py");
-    let out = std::process::Command::new(subtrack_testkit::python())
+    let out = std::process::Command::new(ouster_python())
         .arg(script)
         .args(args)
         .output()
