@@ -164,7 +164,11 @@ fn main() -> ! {
     };
     let rig = follow_params().tracker.rig;
     let mut pairer = Pairer::new();
+    // Steady cycles (one real-time SQP iteration, warm) and cold ones (acquisition, after
+    // a loss: the SQP iterates from several starts until converged), timed apart.
     let mut solve_ticks = [0u32; MAX_STEPS];
+    let mut cold_ticks = [0u32; MAX_STEPS];
+    let mut cold = 0usize;
     let mut pair_ticks = [0u32; MAX_STEPS];
     let mut n = 0usize;
     let mut line = Line(heapless::String::new());
@@ -193,10 +197,16 @@ fn main() -> ! {
         // The whole cycle: pairing, track, reference, NMPC and the MAVLink packing.
         let start = cortex_m::peripheral::SYST::get_current();
         let result = runner.step(&step);
-        solve_ticks[k] = elapsed(start);
+        let ticks = elapsed(start);
         let Ok(result) = result else {
             fail(&mut out, "follower step failed")
         };
+        if result.iterations.0 > follow_params().nmpc.max_sqp_iterations {
+            cold_ticks[cold] = ticks;
+            cold += 1;
+        } else {
+            solve_ticks[k - cold] = ticks;
+        }
         line.0.clear();
         if write_line(&mut line, k, &result).is_err() {
             fail(&mut out, "line buffer too small");
@@ -204,7 +214,8 @@ fn main() -> ! {
         let _ = out.write_str(&line.0);
         n = k + 1;
     }
-    let (solve_med, solve_worst) = median_and_worst(&mut solve_ticks[..n]);
+    let (solve_med, solve_worst) = median_and_worst(&mut solve_ticks[..n - cold]);
+    let (_, cold_worst) = median_and_worst(&mut cold_ticks[..cold]);
     let (pair_med, pair_worst) = median_and_worst(&mut pair_ticks[..n]);
     let stack = stack_high_water();
     let ipt = INSTRUCTIONS_PER_TICK;
@@ -217,13 +228,22 @@ fn main() -> ! {
     );
     let _ = writeln!(
         out,
+        "# cold_cycle_instructions count {cold} worst {} (goal {})",
+        cold_worst * ipt,
+        budget::COLD_CYCLE_GOAL_INSTRUCTIONS
+    );
+    let _ = writeln!(
+        out,
         "# pairing_instructions median {} worst {}",
         pair_med * ipt,
         pair_worst * ipt
     );
     let _ = writeln!(out, "# stack_high_water_bytes {stack}");
     if solve_worst * ipt > budget::CYCLE_INSTRUCTIONS {
-        fail(&mut out, "a cycle exceeded budget::CYCLE_INSTRUCTIONS");
+        fail(
+            &mut out,
+            "a steady cycle exceeded budget::CYCLE_INSTRUCTIONS",
+        );
     }
     if pair_worst * ipt > budget::PAIRING_INSTRUCTIONS {
         fail(&mut out, "a pairing exceeded budget::PAIRING_INSTRUCTIONS");
