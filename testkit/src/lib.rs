@@ -22,20 +22,49 @@ pub fn workspace_root() -> PathBuf {
 /// (`python3 -m venv`) and the requirements installed into it the first time, and again
 /// whenever the requirements file changes; a lock file serialises concurrent tests.
 pub fn python() -> PathBuf {
-    if let Some(py) = std::env::var_os("SUBTRACK_PYTHON") {
+    python_env(&PythonEnv {
+        override_var: "SUBTRACK_PYTHON",
+        venv: ".venv",
+        requirements: "tests-py/requirements.txt",
+    })
+}
+
+/// A Python with ouster-sdk (`tests-py/ouster-requirements.txt`, venv `.venv-ouster`,
+/// override `$SUBTRACK_OUSTER_PYTHON`). ouster-sdk 1.0.1 pins rosbags 0.9.23, so it
+/// cannot share `.venv` (rosbags 0.11.9) with the other peers.
+pub fn ouster_python() -> PathBuf {
+    python_env(&PythonEnv {
+        override_var: "SUBTRACK_OUSTER_PYTHON",
+        venv: ".venv-ouster",
+        requirements: "tests-py/ouster-requirements.txt",
+    })
+}
+
+/// One virtual environment of Python peers, relative to the workspace root.
+struct PythonEnv {
+    /// The variable that names an interpreter to use instead.
+    override_var: &'static str,
+    /// The venv folder.
+    venv: &'static str,
+    /// The pinned requirements installed into it.
+    requirements: &'static str,
+}
+
+fn python_env(env: &PythonEnv) -> PathBuf {
+    if let Some(py) = std::env::var_os(env.override_var) {
         return PathBuf::from(py);
     }
     let root = workspace_root();
-    let venv = root.join(".venv");
+    let venv = root.join(env.venv);
     let py = venv.join("bin/python");
-    let requirements = root.join("tests-py/requirements.txt");
+    let requirements = root.join(env.requirements);
     let wanted = fs::read_to_string(&requirements)
         .unwrap_or_else(|e| panic!("cannot read {}: {e}", requirements.display()));
     let stamp = venv.join(".subtrack-requirements");
     if is_current(&py, &stamp, &wanted) {
         return py;
     }
-    let lock_path = root.join(".venv.lock");
+    let lock_path = root.join(format!("{}.lock", env.venv));
     let lock = File::create(&lock_path)
         .unwrap_or_else(|e| panic!("cannot create {}: {e}", lock_path.display()));
     lock.lock()
@@ -56,7 +85,10 @@ fn is_current(py: &Path, stamp: &Path, wanted: &str) -> bool {
 fn install(venv: &Path, py: &Path, requirements: &Path) {
     if !py.exists() {
         let python3 = std::env::var_os("PYTHON3").unwrap_or_else(|| "python3".into());
-        run(Command::new(python3).args(["-m", "venv"]).arg(venv), "create the venv");
+        run(
+            Command::new(python3).args(["-m", "venv"]).arg(venv),
+            "create the venv",
+        );
     }
     eprintln!(
         "subtrack-testkit: installing the Python peers of {} into {} (once)",
@@ -65,7 +97,14 @@ fn install(venv: &Path, py: &Path, requirements: &Path) {
     );
     run(
         Command::new(py)
-            .args(["-m", "pip", "install", "--quiet", "--disable-pip-version-check", "-r"])
+            .args([
+                "-m",
+                "pip",
+                "install",
+                "--quiet",
+                "--disable-pip-version-check",
+                "-r",
+            ])
             .arg(requirements),
         "install the Python peers",
     );
@@ -75,7 +114,10 @@ fn run(cmd: &mut Command, what: &str) {
     let status = cmd
         .status()
         .unwrap_or_else(|e| panic!("cannot {what}: {cmd:?}: {e} (is python3 installed?)"));
-    assert!(status.success(), "cannot {what}: {cmd:?} exited with {status}");
+    assert!(
+        status.success(),
+        "cannot {what}: {cmd:?} exited with {status}"
+    );
 }
 
 /// The folder of the shared real recordings: `$SUBTRACK_DATA_DIR`, else `../shared/data`
@@ -98,13 +140,20 @@ pub fn data_file(relative: &str) -> Option<PathBuf> {
     let in_ci = std::env::var("CI").is_ok_and(|v| v == "true" || v == "1");
     let opted_out = std::env::var("SUBTRACK_SKIP_REAL_DATA").is_ok_and(|v| v == "1");
     if opted_out && !in_ci {
-        eprintln!("NOT RUN: {} is missing and SUBTRACK_SKIP_REAL_DATA=1", path.display());
+        eprintln!(
+            "NOT RUN: {} is missing and SUBTRACK_SKIP_REAL_DATA=1",
+            path.display()
+        );
         return None;
     }
     panic!(
         "real recording {} is missing: set SUBTRACK_DATA_DIR to the folder holding \
          ouster/ and prophesee/ (docs/formats.md says where the files come from){}",
         path.display(),
-        if in_ci { "" } else { ", or opt out with SUBTRACK_SKIP_REAL_DATA=1" }
+        if in_ci {
+            ""
+        } else {
+            ", or opt out with SUBTRACK_SKIP_REAL_DATA=1"
+        }
     );
 }

@@ -4,8 +4,7 @@
 
 use std::collections::HashMap;
 use std::net::Ipv4Addr;
-use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::path::PathBuf;
 use subtrack_perception::ouster::{Assembler, Field, Frame, FrameInfo, SensorMetadata};
 
 /// One UDP datagram of a capture.
@@ -152,51 +151,7 @@ pub fn committed_digests(name: &str) -> Vec<HashMap<String, String>> {
     serde_json::from_value(frames.clone()).unwrap()
 }
 
-/// A Python with ouster-sdk: `$SUBTRACK_OUSTER_PYTHON`, else `<workspace>/.venv-ouster`,
-/// created from `tests-py/ouster-requirements.txt` on first use (and again when that file
-/// changes) under a lock. ouster-sdk 1.0.1 pins rosbags 0.9.23, so it cannot share
-/// `.venv` (rosbags 0.11.9) with the other peers.
+/// A Python with ouster-sdk (its own venv: see `subtrack_testkit::ouster_python`).
 pub fn ouster_python() -> PathBuf {
-    if let Some(py) = std::env::var_os("SUBTRACK_OUSTER_PYTHON") {
-        return PathBuf::from(py);
-    }
-    let root = subtrack_testkit::workspace_root();
-    let venv = root.join(".venv-ouster");
-    let py = venv.join("bin/python");
-    let req = root.join("tests-py/ouster-requirements.txt");
-    let wanted = std::fs::read_to_string(&req).unwrap();
-    let stamp = venv.join(".subtrack-requirements");
-    let current =
-        |py: &Path| py.exists() && std::fs::read_to_string(&stamp).is_ok_and(|s| s == wanted);
-    if current(&py) {
-        return py;
-    }
-    let lock = std::fs::File::create(root.join(".venv-ouster.lock")).unwrap();
-    lock.lock().unwrap();
-    if !current(&py) {
-        if !py.exists() {
-            let ok = Command::new("python3")
-                .args(["-m", "venv"])
-                .arg(&venv)
-                .status()
-                .unwrap();
-            assert!(ok.success(), "cannot create {}", venv.display());
-        }
-        eprintln!("installing ouster-sdk into {} (once)", venv.display());
-        let ok = Command::new(&py)
-            .args([
-                "-m",
-                "pip",
-                "install",
-                "--quiet",
-                "--disable-pip-version-check",
-                "-r",
-            ])
-            .arg(&req)
-            .status()
-            .unwrap();
-        assert!(ok.success(), "cannot install {}", req.display());
-        std::fs::write(&stamp, &wanted).unwrap();
-    }
-    py
+    subtrack_testkit::ouster_python()
 }
