@@ -183,6 +183,25 @@ impl Bridge {
         Ok(poll.events.into_iter().collect())
     }
 
+    /// Sends one odometry estimate to the autopilot as MAVLink `ODOMETRY` (external
+    /// vision, `MAV_FRAME_LOCAL_FRD`, covariances and `reset_counter`, the last two in the
+    /// message's MAVLink 2 extension bytes): PX4's EKF2 fuses it when no GPS is there.
+    /// Returns whether the frame left (a `udpin` endpoint with no peer yet sends nothing).
+    pub fn send_odometry(&mut self, fix: &crate::convert::OdometryFix) -> io::Result<bool> {
+        let (message, extensions) = crate::convert::odometry_message(fix);
+        let message = MavMessage::ODOMETRY(message);
+        let frame = self
+            .codec
+            .encode_extended(self.now_us(), &message, &extensions);
+        let sent = self.transport.send(frame.as_bytes())?;
+        if sent {
+            *self.tx_counts.entry(message.message_name()).or_default() += 1;
+        } else {
+            self.unsent += 1;
+        }
+        Ok(sent)
+    }
+
     /// Runs [`Bridge::step`] until `duration` has passed, in turns of at most 5 ms, handing
     /// each event to `on_event`.
     pub fn run_for(

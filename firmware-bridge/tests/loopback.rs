@@ -381,3 +381,42 @@ fn signed_link_works_and_a_wrong_key_is_rejected() {
     run_until(&mut b, Duration::from_millis(300), |_, _| false);
     assert!(server.with(|s| s.stats().signature_rejected) > before);
 }
+
+/// `Bridge::send_odometry` puts one ODOMETRY frame on the wire, counted, whose fields
+/// decode as sent (pymavlink_interop checks its extension bytes: frame ids, estimator
+/// type, reset counter).
+#[test]
+fn odometry_reaches_the_autopilot_with_its_reset_counter() {
+    use subtrack_bridge::common::MavMessage;
+    use subtrack_bridge::convert::OdometryFix;
+    use subtrack_bridge::wire::Codec;
+    let mut autopilot = Udp::listen("127.0.0.1:0".parse().unwrap()).unwrap();
+    let url = format!("udpout:{}", autopilot.local_addr().unwrap());
+    let mut bridge =
+        Bridge::open(&url.parse::<Endpoint>().unwrap(), LinkConfig::default()).unwrap();
+    let fix = OdometryFix {
+        time_usec: 42,
+        position: [1.5, -2.0, 0.25],
+        orientation: [1.0, 0.0, 0.0, 0.0],
+        linear: [0.6, 0.0, 0.0],
+        angular: [0.0, 0.0, 0.3],
+        pose_covariance: [0.0; 36],
+        twist_covariance: [f32::NAN; 36],
+        reset_counter: 7,
+    };
+    assert!(bridge.send_odometry(&fix).unwrap());
+    assert_eq!(bridge.tx_counts().get("ODOMETRY"), Some(&1));
+    let mut buf = [0u8; 512];
+    let n = autopilot.recv(&mut buf, Duration::from_secs(2)).unwrap();
+    let mut frames = Vec::new();
+    Codec::new(1, 1, None).decode(&buf[..n], |f| frames.push(f));
+    let [frame] = frames.as_slice() else {
+        panic!("{} frames", frames.len())
+    };
+    let MavMessage::ODOMETRY(m) = &frame.message else {
+        panic!("{:?}", frame.message)
+    };
+    assert_eq!(m.time_usec, 42);
+    // The ROS odometry frame (x forward, y left, z up) becomes LOCAL_FRD (y right, z down).
+    assert_eq!((m.x, m.y, m.z), (1.5, 2.0, -0.25));
+}
