@@ -66,7 +66,7 @@ pub struct DetectorStats {
 
 /// Frequency filter + clustering, fed event by event or run by run.
 ///
-/// The filter's state is two planes of 8-byte [`Half`]s, one per polarity (OFF then ON),
+/// The filter's state is two planes of 8-byte `Half`s, one per polarity (OFF then ON),
 /// each in row-major pixel order: an event touches one entry, and the up to 12 events of
 /// an EVT 3.0 vector (one row, time and polarity) touch at most 96 neighbouring bytes.
 /// It gives the same windows as [`reference::Detector`](super::reference::Detector),

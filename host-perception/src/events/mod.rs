@@ -2,8 +2,8 @@
 //! filter, frequency-aware 8-connectivity clustering, and a synthetic scene generator.
 //!
 //! Data flows one way: bytes → [`evt3::Decoder`] (or [`evt2::Decoder`], [`dat::Decoder`])
-//! → [`Event`]s → [`detector::Detector`] ([`filter::FrequencyFilter`] then
-//! [`cluster::Clusterer`]) → one [`cluster::EventCluster`] list per window, each giving a
+//! → [`Event`]s → [`detector::Detector`] (the frequency filter of [`filter`], then the
+//! clustering of [`cluster`]) → one [`cluster::EventCluster`] list per window, each giving a
 //! [`subtrack_core::ImageCentroid`].
 //!
 //! Decoders are streaming: feed them byte slices of any length (file chunks or the

@@ -1,7 +1,7 @@
 //! The exact detector as first written: the specification the fast [`Detector`] is
 //! tested against.
 //!
-//! It keeps one 16-byte [`Pixel`] per pixel (both polarities, the window stamp, count
+//! It keeps one 16-byte `Pixel` per pixel (both polarities, the window stamp, count
 //! and listed flag) and takes events one at a time. Its rules are those of
 //! [`filter`](super::filter) and [`cluster`](super::cluster); the fast detector must give
 //! the same windows with the same clusters, bit for bit, on every stream
