@@ -6,7 +6,8 @@
 //! multicast and a route for 224.0.0.0/4, waits for it, and fails if it failed (or if
 //! the namespace could not be made: there is no fallback to the host's interfaces).
 //! Inside, it checks that `lo` is the only interface and returns, and the test's body
-//! runs there; processes it starts inherit the namespace.
+//! runs there; processes it starts inherit the namespace. The Python peers are installed
+//! before the namespace is made, since pip cannot reach the package index from inside.
 
 use std::process::Command;
 
@@ -28,6 +29,9 @@ pub fn isolate(test_name: &str) -> bool {
         check_only_loopback();
         return true;
     }
+    // The namespace has no route to the package index: make sure the Python peers are
+    // installed out here first (inside, `python()` then finds them current).
+    crate::python();
     let exe = std::env::current_exe().expect("the test binary's path");
     let mut cmd = Command::new("unshare");
     // Root can make a network namespace directly; others need a user namespace too.
