@@ -1259,7 +1259,11 @@ mod tests {
         let EventsInput::Ros2(e) = &cfg.inputs.events;
         assert_eq!(e.topic_or(&cfg.topics.events), "/event_camera/events");
         let example = RobotConfig::from_toml(EXAMPLE, "example").unwrap();
-        assert_eq!(example.inputs, Inputs::default(), "the example lists the defaults");
+        assert_eq!(
+            example.inputs,
+            Inputs::default(),
+            "the example lists the defaults"
+        );
         for (text, key) in [
             ("[inputs]\ndomain_id = 300\n", "inputs.domain_id"),
             (
