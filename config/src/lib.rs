@@ -260,8 +260,6 @@ pub struct Fusion {
     pub standoff: f32,
     /// Distance from the person at which the goal is placed, metres (≥ `standoff`).
     pub follow_distance: f32,
-    /// Step along the bearing of a camera-only reference when range is unknown, metres.
-    pub camera_only_step: f32,
     /// Without a LiDAR range this long, the person may have stopped where last ranged, seconds.
     pub stop_assumed_after_s: f32,
     /// Largest time between an event window and a LiDAR scan that are fused, ms.
@@ -278,7 +276,6 @@ impl Default for Fusion {
             person_radius: 0.4,
             standoff: 1.5,
             follow_distance: 2.0,
-            camera_only_step: 0.5,
             stop_assumed_after_s: 0.3,
             max_sync_ms: 100.0,
             pose_timeout_ms: 500.0,
@@ -857,7 +854,6 @@ impl RobotConfig {
             f.follow_distance,
             "must be >= fusion.standoff",
         )?;
-        non_negative("fusion.camera_only_step", f.camera_only_step)?;
         non_negative("fusion.stop_assumed_after_s", f.stop_assumed_after_s)?;
         positive("fusion.max_sync_ms", f.max_sync_ms)?;
         positive("fusion.pose_timeout_ms", f.pose_timeout_ms)?;
@@ -1093,7 +1089,6 @@ impl RobotConfig {
         ReferenceParams {
             standoff: self.fusion.standoff,
             follow_distance: self.fusion.follow_distance,
-            camera_only_step: self.fusion.camera_only_step,
             stop_assumed_after_s: self.fusion.stop_assumed_after_s,
         }
     }

@@ -9,7 +9,7 @@
 //! | sensors this cycle | reference |
 //! |---|---|
 //! | camera and LiDAR (a fused pair) | position: a point on the robot–person line, `follow_distance` short of the person, facing them |
-//! | camera only | bearing: a point ahead along the camera's bearing, `follow_distance` short of the track's range (a short step when no range is known) |
+//! | camera only | bearing: a point ahead along the camera's bearing, `follow_distance` short of the track's range; with no track (no range), turn in place towards the bearing, never translating towards an unranged detection |
 //! | LiDAR only (the track's gated cluster) | turn towards it in place (the goal moving with them only while they walk away), backing off to `follow_distance` if closer than the standoff |
 //! | neither | follow the track's prediction while it coasts, then hold the pose where the person was lost |
 
@@ -147,9 +147,6 @@ pub struct ReferenceParams {
     /// Distance from the person at which the goal is placed, metres (default 2.0; at
     /// least `standoff`).
     pub follow_distance: f32,
-    /// How far ahead along the bearing a camera-only reference is placed when no track
-    /// gives the range, metres (default 0.5).
-    pub camera_only_step: f32,
     /// After this long without a LiDAR range, seconds (default 0.3), the person may
     /// have stopped where last ranged: the standoff is kept from that point, at rest,
     /// rather than from the constant-velocity prediction walking on. It applies while
@@ -163,7 +160,6 @@ impl Default for ReferenceParams {
         Self {
             standoff: 1.5,
             follow_distance: 2.0,
-            camera_only_step: 0.5,
             stop_assumed_after_s: 0.3,
         }
     }
@@ -178,9 +174,6 @@ impl ReferenceParams {
         }
         if finite(self.follow_distance, "follow_distance")? < self.standoff {
             return Err(CoreError::InvalidParameter("follow_distance"));
-        }
-        if finite(self.camera_only_step, "camera_only_step")? < 0.0 {
-            return Err(CoreError::InvalidParameter("camera_only_step"));
         }
         if finite(self.stop_assumed_after_s, "stop_assumed_after_s")? < 0.0 {
             return Err(CoreError::InvalidParameter("stop_assumed_after_s"));
@@ -266,19 +259,31 @@ impl ReferenceLogic {
                 finite(bearing, "camera bearing")?;
                 let heading = wrap_angle(robot.yaw + bearing);
                 let (s, c) = libm::sincosf(heading);
-                // With a track (kept on the camera's ray by bearing updates) the point goes
-                // to the follow distance short of its range; with no range, a short step.
-                let step = match track {
-                    Some(t) => (t.position.distance(robot.position()) - follow).max(0.0),
-                    None => self.params.camera_only_step,
-                };
-                Reference {
-                    case: Case::CameraOnly,
-                    predicted: false,
-                    goal: Pose2::new(robot.x + c * step, robot.y + s * step, heading),
-                    goal_fixed: false,
-                    person: track.map(|t| t.for_standoff(self.params.stop_assumed_after_s)),
-                    standoff,
+                match track {
+                    // With a track (kept on the camera's ray by bearing updates) the point
+                    // goes to the follow distance short of its range.
+                    Some(t) => {
+                        let step = (t.position.distance(robot.position()) - follow).max(0.0);
+                        Reference {
+                            case: Case::CameraOnly,
+                            predicted: false,
+                            goal: Pose2::new(robot.x + c * step, robot.y + s * step, heading),
+                            goal_fixed: false,
+                            person: Some(t.for_standoff(self.params.stop_assumed_after_s)),
+                            standoff,
+                        }
+                    }
+                    // No range at all: a blinking reflector the LiDAR does not return
+                    // may be anything at any distance, so the robot turns in place to
+                    // face it and never translates towards it.
+                    None => Reference {
+                        case: Case::CameraOnly,
+                        predicted: false,
+                        goal: Pose2::new(robot.x, robot.y, heading),
+                        goal_fixed: true,
+                        person: None,
+                        standoff,
+                    },
                 }
             }
             Observation::LidarOnly { person } => {
@@ -413,7 +418,12 @@ mod tests {
         let r = logic().update(&robot, &obs, None).unwrap();
         assert_eq!(r.case, Case::CameraOnly);
         assert!((r.goal.yaw - (FRAC_PI_2 - 0.3)).abs() < 1e-6);
-        assert!((r.goal.position().distance(robot.position()) - 0.5).abs() < 1e-5);
+        // No range: turn in place to face the bearing, never a step towards it.
+        assert_eq!(r.goal.position(), robot.position());
+        assert!(
+            r.goal_fixed,
+            "the goal must not move with an unranged detection"
+        );
         assert!(r.person.is_none());
         // The track says the person is 2.2 m away: step only 0.2 m.
         let t = est(1.0, 3.2);
@@ -528,6 +538,15 @@ mod tests {
         }
     }
 
+    /// Whether a reference keeps the standoff from a person at `p` seen by the robot
+    /// at `robot`: its goal lies at least the standoff from them, or no closer than the
+    /// robot already is (turning in place, backing off, holding).
+    fn keeps_standoff(r: &Reference, robot: &Pose2, p: Point2) -> bool {
+        let after = r.goal.position().distance(p);
+        let before = robot.position().distance(p);
+        after >= r.standoff - 1e-4 || after >= before - 1e-4
+    }
+
     #[test]
     fn every_case_keeps_the_standoff() {
         let mut l = logic();
@@ -535,27 +554,41 @@ mod tests {
             let a = k as f32 * 0.1;
             let robot = Pose2::new(libm::cosf(a), libm::sinf(2.0 * a), a);
             let p = Point3::new(libm::cosf(3.0 * a) * 4.0, libm::sinf(a) * 4.0, 1.0);
-            for obs in [
-                Observation::Both { person: p },
-                Observation::LidarOnly { person: p },
-            ] {
-                let r = l.update(&robot, &obs, None).unwrap();
-                let d = r.goal.position().distance(p.xy());
-                assert!(
-                    d >= 1.5 - 1e-4 || r.goal.position() == robot.position(),
-                    "{d} {r:?}"
-                );
-            }
             let t = est(p.x, p.y);
-            let r = l
-                .update(&robot, &Observation::CameraOnly { bearing: 0.0 }, Some(&t))
-                .unwrap();
-            let before = robot.position().distance(p.xy());
-            let after = r.goal.position().distance(p.xy());
-            assert!(
-                after >= 1.5 - 1e-4 || after >= before - 1e-4,
-                "{after} {before}"
-            );
+            let mut coasting = t;
+            coasting.coasting = true;
+            let bearing = bearing_to(p.xy(), &robot);
+            let cases: [(Observation, Option<&PersonEstimate>); 7] = [
+                (Observation::Both { person: p }, None),
+                (Observation::Both { person: p }, Some(&t)),
+                (Observation::LidarOnly { person: p }, None),
+                (Observation::LidarOnly { person: p }, Some(&t)),
+                (Observation::CameraOnly { bearing }, Some(&t)),
+                // Camera only with no track: the person (or a sign) lies anywhere on
+                // the ray, even closer than the standoff; the goal must not move.
+                (Observation::CameraOnly { bearing }, None),
+                (Observation::None, Some(&coasting)),
+            ];
+            for (obs, track) in cases {
+                let r = l.update(&robot, &obs, track).unwrap();
+                assert!(keeps_standoff(&r, &robot, p.xy()), "{obs:?} {r:?}");
+                if track.is_none() && matches!(obs, Observation::CameraOnly { .. }) {
+                    assert_eq!(r.goal.position(), robot.position(), "{r:?}");
+                    // Whatever the range, a person anywhere on the ray is not approached.
+                    for d in [0.3, 1.0, 1.6, 3.0] {
+                        let (s, c) = libm::sincosf(robot.yaw + bearing);
+                        let q = Point2::new(robot.x + c * d, robot.y + s * d);
+                        assert!(keeps_standoff(&r, &robot, q), "{d} {r:?}");
+                    }
+                }
+            }
+            // Hold: the latched pose, wherever the robot drifts, and never towards them.
+            let r0 = l.update(&robot, &Observation::None, None).unwrap();
+            assert!(r0.goal_fixed && r0.person.is_none());
+            assert!(keeps_standoff(&r0, &robot, p.xy()), "{r0:?}");
+            let drifted = Pose2::new(robot.x + 0.1, robot.y, robot.yaw);
+            let r1 = l.update(&drifted, &Observation::None, None).unwrap();
+            assert_eq!(r1.goal, r0.goal);
         }
     }
 
