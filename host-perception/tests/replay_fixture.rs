@@ -60,14 +60,11 @@ fn targets(out: &[u8]) -> Vec<(u64, [f64; 3])> {
     for m in mcap::MessageStream::new(out).unwrap() {
         let m = m.unwrap();
         if m.channel.topic == "/subtrack/target" {
-            let j: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
-            if let Some(s) = j["entities"][0]["spheres"]
-                .as_array()
-                .and_then(|a| a.first())
-            {
-                let p = &s["pose"]["position"];
-                let f = |k: &str| p[k].as_f64().unwrap();
-                v.push((m.log_time / 1000, [f("x"), f("y"), f("z")]));
+            let u = <foxglove::schemas::SceneUpdate as foxglove::Decode>::decode(&m.data[..])
+                .unwrap();
+            if let Some(s) = u.entities[0].spheres.first() {
+                let p = s.pose.unwrap().position.unwrap();
+                v.push((m.log_time / 1000, [p.x, p.y, p.z]));
             }
         }
     }

@@ -301,23 +301,18 @@ fn replay_runs_on_a_bag_written_by_rosbags() {
         if m.channel.topic != "/subtrack/target" {
             continue;
         }
-        let j: Value = serde_json::from_slice(&m.data).unwrap();
-        if let Some(sp) = j["entities"][0]["spheres"]
-            .as_array()
-            .and_then(|a| a.first())
-        {
-            let p = &sp["pose"]["position"];
-            let e = ((p["x"].as_f64().unwrap() - gt[0]).powi(2)
-                + (p["y"].as_f64().unwrap() - gt[1]).powi(2)
-                + (p["z"].as_f64().unwrap() - gt[2]).powi(2))
-            .sqrt();
-            assert!(e < 0.05, "target {p} is {e:.3} m from the bands {gt:?}");
+        let u = <foxglove::schemas::SceneUpdate as foxglove::Decode>::decode(&m.data[..]).unwrap();
+        if let Some(sp) = u.entities[0].spheres.first() {
+            let p = sp.pose.unwrap().position.unwrap();
+            let e = ((p.x - gt[0]).powi(2) + (p.y - gt[1]).powi(2) + (p.z - gt[2]).powi(2)).sqrt();
+            assert!(e < 0.05, "target {p:?} is {e:.3} m from the bands {gt:?}");
             n += 1;
         }
     }
     assert_eq!(n, 10);
     // An independent reader (the `mcap` package, CRCs checked) opens the output and
-    // finds every documented topic with its Foxglove schema and JSON encoding.
+    // finds every documented topic with its Foxglove schema (protobuf, from the SDK) or
+    // our own JSON one.
     let sum: Value =
         serde_json::from_str(peer(&["cdr_peer.py", "summary", output.to_str().unwrap()]).trim())
             .unwrap();
@@ -335,9 +330,10 @@ fn replay_runs_on_a_bag_written_by_rosbags() {
     let topics = sum["topics"].as_object().unwrap();
     assert_eq!(topics.len(), expect.len(), "{topics:?}");
     for (t, schema) in expect {
+        let enc = if schema.starts_with("foxglove.") { ("protobuf", "protobuf") } else { ("jsonschema", "json") };
         assert_eq!(topics[t]["schema"], schema, "{t}");
-        assert_eq!(topics[t]["schema_encoding"], "jsonschema", "{t}");
-        assert_eq!(topics[t]["message_encoding"], "json", "{t}");
+        assert_eq!(topics[t]["schema_encoding"], enc.0, "{t}");
+        assert_eq!(topics[t]["message_encoding"], enc.1, "{t}");
         assert!(topics[t]["count"].as_u64().unwrap() >= 12, "{t}");
     }
     let _ = std::fs::remove_dir_all(&d);

@@ -1,12 +1,16 @@
 //! Turns each fusion cycle into the Foxglove output topics (listed in `docs/formats.md`).
 
 use super::foxglove::{
-    Arrow, Circle, Color, CommandMsg, Cube, FrameTransform, ImageAnnotations, KeyValue, Point2,
-    Pose, PoseInFrame, PosesInFrame, Quaternion, SceneEntity, SceneUpdate, Sphere, Text,
-    TextAnnotation, Time, Vector3, schema,
+    COMMAND_SCHEMA, COMMAND_SCHEMA_NAME, CommandMsg, JsonTime, color, duration, pose, time, vec3,
+    yaw_quaternion,
 };
 use super::{McapLogWriter, ReplayConfig, Summary, WriteError};
 use crate::fusion::CycleOutput;
+use foxglove::schemas::{
+    ArrowPrimitive, CircleAnnotation, Color, CubePrimitive, FrameTransform, ImageAnnotations,
+    KeyValuePair, Point2, PoseInFrame, PosesInFrame, SceneEntity, SceneUpdate, SpherePrimitive,
+    TextAnnotation, TextPrimitive, Timestamp, Vector3,
+};
 use std::io::{Seek, Write};
 use subtrack_core::Point3;
 use subtrack_core::frames::SensorRig;
@@ -30,36 +34,11 @@ pub const TOPIC_PATH: &str = "/subtrack/predicted_path";
 /// Output topic: the commanded (v, ω).
 pub const TOPIC_CMD: &str = "/subtrack/cmd";
 
-const GREEN: Color = Color {
-    r: 0.1,
-    g: 0.9,
-    b: 0.2,
-    a: 0.8,
-};
-const GREY: Color = Color {
-    r: 0.6,
-    g: 0.6,
-    b: 0.6,
-    a: 0.5,
-};
-const ORANGE: Color = Color {
-    r: 1.0,
-    g: 0.55,
-    b: 0.0,
-    a: 0.9,
-};
-const BLUE: Color = Color {
-    r: 0.2,
-    g: 0.5,
-    b: 1.0,
-    a: 0.9,
-};
-const CLEAR: Color = Color {
-    r: 0.0,
-    g: 0.0,
-    b: 0.0,
-    a: 0.0,
-};
+const GREEN: Color = color(0.1, 0.9, 0.2, 0.8);
+const GREY: Color = color(0.6, 0.6, 0.6, 0.5);
+const ORANGE: Color = color(1.0, 0.55, 0.0, 0.9);
+const BLUE: Color = color(0.2, 0.5, 1.0, 0.9);
+const CLEAR: Color = color(0.0, 0.0, 0.0, 0.0);
 
 pub(crate) struct OutputWriter {
     world: String,
@@ -67,50 +46,32 @@ pub(crate) struct OutputWriter {
     lidar: String,
     camera: String,
     rig: SensorRig,
-    schemas: std::collections::BTreeMap<&'static str, String>,
 }
 
 fn v3(p: Point3) -> Vector3 {
-    Vector3 {
-        x: f64::from(p.x),
-        y: f64::from(p.y),
-        z: f64::from(p.z),
+    vec3(f64::from(p.x), f64::from(p.y), f64::from(p.z))
+}
+
+/// An empty scene entity in `frame_id`, replaced by the next one with the same `id`.
+fn entity(ts: Timestamp, frame_id: &str, id: &str, lifetime_us: u64) -> SceneEntity {
+    SceneEntity {
+        timestamp: Some(ts),
+        frame_id: frame_id.to_owned(),
+        id: id.to_owned(),
+        lifetime: Some(duration(lifetime_us)),
+        ..SceneEntity::default()
     }
 }
 
 impl OutputWriter {
     pub(crate) fn new(config: &ReplayConfig) -> Self {
-        let mut schemas = std::collections::BTreeMap::new();
-        for n in [
-            "foxglove.SceneUpdate",
-            "foxglove.PoseInFrame",
-            "foxglove.PosesInFrame",
-            "foxglove.FrameTransform",
-            "foxglove.ImageAnnotations",
-            "subtrack.Command",
-        ] {
-            schemas.insert(n, schema(n).unwrap_or_default());
-        }
         Self {
             world: config.world_frame.clone(),
             robot: config.robot_frame.clone(),
             lidar: "os_lidar".into(),
             camera: "event_camera".into(),
             rig: config.fusion.rig,
-            schemas,
         }
-    }
-
-    fn put<W: Write + Seek, T: serde::Serialize>(
-        &self,
-        w: &mut McapLogWriter<W>,
-        topic: &str,
-        name: &'static str,
-        t_ns: u64,
-        msg: &T,
-    ) -> Result<(), WriteError> {
-        let s = self.schemas.get(name).map(String::as_str).unwrap_or("{}");
-        w.write_json(topic, name, s, t_ns, msg)
     }
 
     pub(crate) fn write<W: Write + Seek>(
@@ -119,9 +80,6 @@ impl OutputWriter {
         c: &CycleOutput,
         summary: &mut Summary,
     ) -> Result<(), WriteError> {
-        let t_ns = c.t_us * 1_000;
-        let ts = Time::from_micros(c.t_us);
-        let life = Time::from_micros(250_000);
         summary.event_clusters += c.window.as_ref().map_or(0, |w| w.centroids.len() as u64);
         summary.lidar_clusters += c.lidar_clusters.len() as u64;
         summary.cases[match c.reference.case {
@@ -130,135 +88,151 @@ impl OutputWriter {
             Case::LidarOnly => 2,
             Case::Hold => 3,
         }] += 1;
+        self.transforms(w, c)?;
+        self.event_clusters(w, c)?;
+        self.lidar_clusters(w, c)?;
+        self.target(w, c)?;
+        self.plan(w, c)
+    }
 
-        // Frames: world → robot (odometry), robot → LiDAR, LiDAR → camera.
-        let yaw = f64::from(c.pose.yaw);
-        self.put(
-            w,
-            TOPIC_TF,
-            "foxglove.FrameTransform",
-            t_ns,
-            &FrameTransform {
-                timestamp: ts,
-                parent_frame_id: self.world.clone(),
-                child_frame_id: self.robot.clone(),
-                translation: Vector3 {
-                    x: f64::from(c.pose.x),
-                    y: f64::from(c.pose.y),
-                    z: 0.0,
-                },
-                rotation: Quaternion::yaw(yaw),
-            },
-        )?;
-        let mounts = self.rig;
-        self.put(
-            w,
-            TOPIC_TF,
-            "foxglove.FrameTransform",
-            t_ns,
-            &FrameTransform {
-                timestamp: ts,
-                parent_frame_id: self.robot.clone(),
-                child_frame_id: self.lidar.clone(),
-                translation: v3(mounts.lidar.translation),
-                rotation: Quaternion::yaw(f64::from(mounts.lidar.yaw)),
-            },
-        )?;
-        self.put(
-            w,
-            TOPIC_TF,
-            "foxglove.FrameTransform",
-            t_ns,
-            &FrameTransform {
-                timestamp: ts,
-                parent_frame_id: self.lidar.clone(),
-                child_frame_id: self.camera.clone(),
-                translation: v3(mounts.camera.translation),
-                rotation: Quaternion::yaw(f64::from(mounts.camera.yaw)),
-            },
-        )?;
+    /// Frames: world → robot (odometry), robot → LiDAR, LiDAR → camera.
+    fn transforms<W: Write + Seek>(
+        &self,
+        w: &mut McapLogWriter<W>,
+        c: &CycleOutput,
+    ) -> Result<(), WriteError> {
+        let (t_ns, ts) = (c.t_us * 1_000, time(c.t_us));
+        let m = self.rig;
+        let tfs = [
+            (
+                &self.world,
+                &self.robot,
+                vec3(f64::from(c.pose.x), f64::from(c.pose.y), 0.0),
+                f64::from(c.pose.yaw),
+            ),
+            (
+                &self.robot,
+                &self.lidar,
+                v3(m.lidar.translation),
+                f64::from(m.lidar.yaw),
+            ),
+            (
+                &self.lidar,
+                &self.camera,
+                v3(m.camera.translation),
+                f64::from(m.camera.yaw),
+            ),
+        ];
+        for (parent, child, t, yaw) in tfs {
+            let tf = FrameTransform {
+                timestamp: Some(ts),
+                parent_frame_id: parent.clone(),
+                child_frame_id: child.clone(),
+                translation: Some(t),
+                rotation: Some(yaw_quaternion(yaw)),
+            };
+            w.write_foxglove(TOPIC_TF, t_ns, &tf)?;
+        }
+        Ok(())
+    }
 
-        // Event clusters on the image, and as rays from the camera in the world.
+    /// Event clusters on the image, and as rays from the camera in the world.
+    fn event_clusters<W: Write + Seek>(
+        &self,
+        w: &mut McapLogWriter<W>,
+        c: &CycleOutput,
+    ) -> Result<(), WriteError> {
+        let (t_ns, ts) = (c.t_us * 1_000, time(c.t_us));
         let centroids = c
             .window
             .as_ref()
             .map(|w| w.centroids.as_slice())
             .unwrap_or(&[]);
-        let paired_event = |i: usize| c.pairing.lidar_for(i).is_some();
+        let paired = |i: usize| c.pairing.lidar_for(i).is_some();
         let ann = ImageAnnotations {
+            timestamp: Some(ts),
             circles: centroids
                 .iter()
                 .enumerate()
-                .map(|(i, e)| Circle {
-                    timestamp: ts,
-                    position: Point2 {
+                .map(|(i, e)| CircleAnnotation {
+                    timestamp: Some(ts),
+                    position: Some(Point2 {
                         x: f64::from(e.u),
                         y: f64::from(e.v),
-                    },
+                    }),
                     diameter: (f64::from(e.pixels.max(1))).sqrt() * 1.5 + 6.0,
                     thickness: 2.0,
-                    fill_color: CLEAR,
-                    outline_color: if paired_event(i) { GREEN } else { ORANGE },
+                    fill_color: Some(CLEAR),
+                    outline_color: Some(if paired(i) { GREEN } else { ORANGE }),
+                    ..CircleAnnotation::default()
                 })
                 .collect(),
-            points: Vec::new(),
             texts: centroids
                 .iter()
                 .map(|e| TextAnnotation {
-                    timestamp: ts,
-                    position: Point2 {
+                    timestamp: Some(ts),
+                    position: Some(Point2 {
                         x: f64::from(e.u) + 8.0,
                         y: f64::from(e.v) - 8.0,
-                    },
+                    }),
                     text: format!("{:.1} Hz, {} ev", e.freq_hz, e.events),
                     font_size: 14.0,
-                    text_color: ORANGE,
-                    background_color: CLEAR,
+                    text_color: Some(ORANGE),
+                    background_color: Some(CLEAR),
+                    ..TextAnnotation::default()
                 })
                 .collect(),
+            ..ImageAnnotations::default()
         };
-        self.put(
-            w,
-            TOPIC_EVENT_CLUSTERS,
-            "foxglove.ImageAnnotations",
-            t_ns,
-            &ann,
-        )?;
+        w.write_foxglove(TOPIC_EVENT_CLUSTERS, t_ns, &ann)?;
         let cam = robot_to_world(self.rig.camera_origin_in_robot(), &c.pose);
-        let mut rays = SceneEntity::new(ts, &self.world, "event_rays", life);
+        let yaw = f64::from(c.pose.yaw);
+        let mut rays = entity(ts, &self.world, "event_rays", LIFETIME_US);
         for (i, b) in c.event_bearings.iter().enumerate() {
-            rays.arrows.push(Arrow {
-                pose: Pose::new(
+            rays.arrows.push(ArrowPrimitive {
+                pose: Some(pose(
                     f64::from(cam.x),
                     f64::from(cam.y),
                     f64::from(cam.z),
                     yaw + f64::from(*b),
-                ),
+                )),
                 shaft_length: 6.0,
                 shaft_diameter: 0.02,
                 head_length: 0.2,
                 head_diameter: 0.08,
-                color: if paired_event(i) { GREEN } else { ORANGE },
+                color: Some(if paired(i) { GREEN } else { ORANGE }),
             });
         }
-        self.scene(w, TOPIC_EVENT_RAYS, t_ns, rays)?;
+        scene(w, TOPIC_EVENT_RAYS, t_ns, rays)
+    }
 
-        // LiDAR clusters: boxes in the world frame, green when paired.
-        let mut boxes = SceneEntity::new(ts, &self.world, "lidar_clusters", life);
-        let lidar_yaw = yaw + f64::from(mounts.lidar.yaw);
+    /// LiDAR clusters: boxes in the world frame, green when paired.
+    fn lidar_clusters<W: Write + Seek>(
+        &self,
+        w: &mut McapLogWriter<W>,
+        c: &CycleOutput,
+    ) -> Result<(), WriteError> {
+        let (t_ns, ts) = (c.t_us * 1_000, time(c.t_us));
+        let mut boxes = entity(ts, &self.world, "lidar_clusters", LIFETIME_US);
+        let lidar_yaw = f64::from(c.pose.yaw) + f64::from(self.rig.lidar.yaw);
         for (i, (cl, wp)) in c.lidar_clusters.iter().zip(&c.lidar_world).enumerate() {
             let paired = c.pairing.event_for(i).is_some();
-            let size = Vector3 {
-                x: f64::from(cl.max[0] - cl.min[0]).max(0.05),
-                y: f64::from(cl.max[1] - cl.min[1]).max(0.05),
-                z: f64::from(cl.max[2] - cl.min[2]).max(0.05),
-            };
-            boxes.cubes.push(Cube {
-                pose: Pose::new(f64::from(wp.x), f64::from(wp.y), f64::from(wp.z), lidar_yaw),
-                size,
-                color: if paired { GREEN } else { GREY },
+            let size = vec3(
+                f64::from(cl.max[0] - cl.min[0]).max(0.05),
+                f64::from(cl.max[1] - cl.min[1]).max(0.05),
+                f64::from(cl.max[2] - cl.min[2]).max(0.05),
+            );
+            boxes.cubes.push(CubePrimitive {
+                pose: Some(pose(
+                    f64::from(wp.x),
+                    f64::from(wp.y),
+                    f64::from(wp.z),
+                    lidar_yaw,
+                )),
+                size: Some(size),
+                color: Some(if paired { GREEN } else { GREY }),
             });
-            boxes.metadata.push(KeyValue {
+            boxes.metadata.push(KeyValuePair {
                 key: format!("cluster {i}"),
                 value: format!(
                     "{} points, mean value {:.0}",
@@ -266,36 +240,34 @@ impl OutputWriter {
                 ),
             });
         }
-        self.scene(w, TOPIC_LIDAR_CLUSTERS, t_ns, boxes)?;
+        scene(w, TOPIC_LIDAR_CLUSTERS, t_ns, boxes)
+    }
 
-        // The target.
-        let mut target = SceneEntity::new(ts, &self.world, "target", life);
+    /// The target: a sphere with a label, and the track's state as metadata.
+    fn target<W: Write + Seek>(
+        &self,
+        w: &mut McapLogWriter<W>,
+        c: &CycleOutput,
+    ) -> Result<(), WriteError> {
+        let (t_ns, ts) = (c.t_us * 1_000, time(c.t_us));
+        let mut target = entity(ts, &self.world, "target", LIFETIME_US);
         if let Some(t) = &c.target {
-            target.spheres.push(Sphere {
-                pose: Pose::new(
-                    f64::from(t.world.x),
-                    f64::from(t.world.y),
-                    f64::from(t.world.z),
-                    0.0,
-                ),
-                size: Vector3 {
-                    x: 0.3,
-                    y: 0.3,
-                    z: 0.3,
-                },
-                color: if t.fused { GREEN } else { BLUE },
+            let (x, y, z) = (
+                f64::from(t.world.x),
+                f64::from(t.world.y),
+                f64::from(t.world.z),
+            );
+            target.spheres.push(SpherePrimitive {
+                pose: Some(pose(x, y, z, 0.0)),
+                size: Some(vec3(0.3, 0.3, 0.3)),
+                color: Some(if t.fused { GREEN } else { BLUE }),
             });
-            target.texts.push(Text {
-                pose: Pose::new(
-                    f64::from(t.world.x),
-                    f64::from(t.world.y),
-                    f64::from(t.world.z) + 0.4,
-                    0.0,
-                ),
+            target.texts.push(TextPrimitive {
+                pose: Some(pose(x, y, z + 0.4, 0.0)),
                 billboard: true,
                 font_size: 14.0,
                 scale_invariant: true,
-                color: GREEN,
+                color: Some(GREEN),
                 text: format!(
                     "{} ({:.2}, {:.2}, {:.2})",
                     if t.fused { "fused" } else { "lidar only" },
@@ -304,13 +276,13 @@ impl OutputWriter {
                     t.world.z
                 ),
             });
-            target.metadata.push(KeyValue {
+            target.metadata.push(KeyValuePair {
                 key: "points".into(),
                 value: t.lidar.points.to_string(),
             });
         }
         if let Some(e) = &c.track {
-            target.metadata.push(KeyValue {
+            target.metadata.push(KeyValuePair {
                 key: "track".into(),
                 value: format!(
                     "({:.2}, {:.2}) m, ({:.2}, {:.2}) m/s{}",
@@ -322,72 +294,61 @@ impl OutputWriter {
                 ),
             });
         }
-        self.scene(w, TOPIC_TARGET, t_ns, target)?;
-
-        // Reference, path and command.
-        let g = c.reference.goal;
-        self.put(
-            w,
-            TOPIC_REFERENCE,
-            "foxglove.PoseInFrame",
-            t_ns,
-            &PoseInFrame {
-                timestamp: ts,
-                frame_id: self.world.clone(),
-                pose: Pose::new(f64::from(g.x), f64::from(g.y), 0.0, f64::from(g.yaw)),
-            },
-        )?;
-        self.put(
-            w,
-            TOPIC_PATH,
-            "foxglove.PosesInFrame",
-            t_ns,
-            &PosesInFrame {
-                timestamp: ts,
-                frame_id: self.world.clone(),
-                poses: c
-                    .control
-                    .path
-                    .iter()
-                    .map(|p| Pose::new(f64::from(p.x), f64::from(p.y), 0.0, f64::from(p.yaw)))
-                    .collect(),
-            },
-        )?;
-        self.put(
-            w,
-            TOPIC_CMD,
-            "subtrack.Command",
-            t_ns,
-            &CommandMsg {
-                timestamp: ts,
-                v: f64::from(c.control.command.v),
-                omega: f64::from(c.control.command.omega),
-                case: c.reference.case.name(),
-                predicted: c.reference.predicted,
-                status: c.control.status,
-                event_clusters: centroids.len() as u32,
-                lidar_clusters: c.lidar_clusters.len() as u32,
-                pairs: c.pairing.pairs.len() as u32,
-            },
-        )
+        scene(w, TOPIC_TARGET, t_ns, target)
     }
 
-    fn scene<W: Write + Seek>(
+    /// Reference, predicted path and command.
+    fn plan<W: Write + Seek>(
         &self,
         w: &mut McapLogWriter<W>,
-        topic: &str,
-        t_ns: u64,
-        e: SceneEntity,
+        c: &CycleOutput,
     ) -> Result<(), WriteError> {
-        self.put(
-            w,
-            topic,
-            "foxglove.SceneUpdate",
-            t_ns,
-            &SceneUpdate {
-                deletions: Vec::new(),
-                entities: vec![e],
-            },
-        )
+        let (t_ns, ts) = (c.t_us * 1_000, time(c.t_us));
+        let g = c.reference.goal;
+        let goal = PoseInFrame {
+            timestamp: Some(ts),
+            frame_id: self.world.clone(),
+            pose: Some(pose(f64::from(g.x), f64::from(g.y), 0.0, f64::from(g.yaw))),
+        };
+        w.write_foxglove(TOPIC_REFERENCE, t_ns, &goal)?;
+        let path = PosesInFrame {
+            timestamp: Some(ts),
+            frame_id: self.world.clone(),
+            poses: c
+                .control
+                .path
+                .iter()
+                .map(|p| pose(f64::from(p.x), f64::from(p.y), 0.0, f64::from(p.yaw)))
+                .collect(),
+        };
+        w.write_foxglove(TOPIC_PATH, t_ns, &path)?;
+        let cmd = CommandMsg {
+            timestamp: JsonTime::from_micros(c.t_us),
+            v: f64::from(c.control.command.v),
+            omega: f64::from(c.control.command.omega),
+            case: c.reference.case.name(),
+            predicted: c.reference.predicted,
+            status: c.control.status,
+            event_clusters: c.window.as_ref().map_or(0, |w| w.centroids.len() as u32),
+            lidar_clusters: c.lidar_clusters.len() as u32,
+            pairs: c.pairing.pairs.len() as u32,
+        };
+        w.write_json(TOPIC_CMD, COMMAND_SCHEMA_NAME, COMMAND_SCHEMA, t_ns, &cmd)
     }
+}
+
+/// How long a scene entity stays when no newer one replaces it.
+const LIFETIME_US: u64 = 250_000;
+
+fn scene<W: Write + Seek>(
+    w: &mut McapLogWriter<W>,
+    topic: &str,
+    t_ns: u64,
+    e: SceneEntity,
+) -> Result<(), WriteError> {
+    let u = SceneUpdate {
+        deletions: Vec::new(),
+        entities: vec![e],
+    };
+    w.write_foxglove(topic, t_ns, &u)
 }

@@ -1,5 +1,6 @@
 //! Writing MCAP logs: ROS 2 messages (`ros2msg` schemas, `cdr` encoding) for the
-//! simulator and the fixtures, and Foxglove JSON messages for replay results.
+//! simulator and the fixtures, and Foxglove messages (the official SDK's schemas,
+//! protobuf) for replay results.
 //!
 //! Output is deterministic: single-threaded zstd at a fixed level, a fixed library
 //! string, no wall-clock time anywhere, channels numbered in order of first use.
@@ -46,6 +47,7 @@ struct Chan {
 pub struct McapLogWriter<W: Write + Seek> {
     out: mcap::Writer<W>,
     channels: BTreeMap<String, Chan>,
+    buf: Vec<u8>,
 }
 
 impl<W: Write + Seek> McapLogWriter<W> {
@@ -63,6 +65,7 @@ impl<W: Write + Seek> McapLogWriter<W> {
                 source,
             })?,
             channels: BTreeMap::new(),
+            buf: Vec::new(),
         })
     }
 
@@ -218,6 +221,33 @@ impl<W: Write + Seek> McapLogWriter<W> {
         let (id, seq) = (c.id, c.seq);
         c.seq = c.seq.wrapping_add(1);
         self.put(topic, id, seq, t_ns, &data)
+    }
+
+    /// Writes a message of one of the official Foxglove SDK's schemas (protobuf, with
+    /// the SDK's own descriptor as the channel's schema) at `t_ns`.
+    pub fn write_foxglove<T: foxglove::Encode>(
+        &mut self,
+        topic: &str,
+        t_ns: u64,
+        msg: &T,
+    ) -> Result<(), WriteError> {
+        self.buf.clear();
+        msg.encode(&mut self.buf)
+            .map_err(|e| WriteError::Encode(format!("topic {topic}: {e}")))?;
+        if !self.channels.contains_key(topic) {
+            let schema = T::get_schema().ok_or_else(|| {
+                WriteError::UnknownSchema(format!("(no SDK schema for topic {topic})"))
+            })?;
+            let enc = T::get_message_encoding();
+            self.channel(topic, &schema.name, &schema.encoding, &schema.data, &enc)?;
+        }
+        let c = self.channel(topic, "", "", &[], "")?;
+        let (id, seq) = (c.id, c.seq);
+        c.seq = c.seq.wrapping_add(1);
+        let data = std::mem::take(&mut self.buf);
+        let r = self.put(topic, id, seq, t_ns, &data);
+        self.buf = data;
+        r
     }
 
     /// Writes the summary and closes the file; returns the inner writer.
