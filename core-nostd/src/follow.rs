@@ -31,7 +31,7 @@
 use crate::error::{CoreError, finite};
 use crate::frames::{SensorRig, bearing_to, robot_to_world};
 use crate::nmpc::{Nmpc, NmpcParams, Solution, Target, Twist};
-use crate::pairing::{CAPACITY, Pairer, Pairing};
+use crate::pairing::{Angle2, CAPACITY, Pairer, Pairing};
 use crate::reference::{
     Case, Observation, PersonEstimate, Reference, ReferenceLogic, ReferenceParams,
 };
@@ -314,20 +314,28 @@ impl Tracker {
         }
         let rig = self.params.rig;
         let mut event_bearings: Vec<f32, CAPACITY> = Vec::new();
+        let mut event_angles: Vec<Angle2, CAPACITY> = Vec::new();
         for e in events {
-            let _ = event_bearings.push(rig.image_bearing(e)?);
+            let azimuth = rig.image_bearing(e)?;
+            let _ = event_bearings.push(azimuth);
+            let elevation = rig.image_elevation(e)?;
+            let _ = event_angles.push(Angle2 { azimuth, elevation });
         }
         let mut lidar_bearings: Vec<f32, CAPACITY> = Vec::new();
+        let mut lidar_angles: Vec<Angle2, CAPACITY> = Vec::new();
         let mut lidar_world: Vec<Point3, CAPACITY> = Vec::new();
         for l in lidar {
-            let _ = lidar_bearings.push(rig.lidar_bearing_from_camera(l)?);
+            let azimuth = rig.lidar_bearing_from_camera(l)?;
+            let _ = lidar_bearings.push(azimuth);
+            let elevation = rig.lidar_elevation_from_camera(l)?;
+            let _ = lidar_angles.push(Angle2 { azimuth, elevation });
             let _ = lidar_world.push(rig.lidar_to_world(l, pose)?);
         }
-        let pairing = self.pairer.pair_bearings(
-            &event_bearings,
-            &lidar_bearings,
-            self.params.pairing_gate,
-        )?;
+        // Gated on azimuth and elevation alike (the same angular gate on each axis).
+        let gate = self.params.pairing_gate;
+        let pairing = self
+            .pairer
+            .pair_angles(&event_angles, &lidar_angles, gate, gate)?;
         self.track.predict(t_us)?;
         self.last_t = Some(t_us);
 
@@ -712,10 +720,13 @@ mod tests {
         let cam = p.tracker.rig.camera_origin_in_robot();
         let b = libm::atan2f(r.y - cam.y, r.x - cam.x);
         let u = p.tracker.rig.intrinsics.cx - p.tracker.rig.intrinsics.fx * libm::tanf(b);
+        // The row where the point's height appears (pairing gates on elevation too).
+        let up = w.z - cam.z;
+        let v = p.tracker.rig.intrinsics.cy - p.tracker.rig.intrinsics.fy * up / (r.x - cam.x);
         (
             ImageCentroid {
                 u,
-                v: 300.0,
+                v,
                 freq_hz: 10.0,
                 pixels: 30,
                 events: 200,

@@ -171,6 +171,16 @@ impl SensorRig {
         Ok(libm::atan2f(p.y - o.y, p.x - o.x))
     }
 
+    /// Elevation of a LiDAR centroid above the camera's horizontal plane, seen from the
+    /// camera's optical centre, radians: the 3-D position projected into the camera,
+    /// to compare with [`SensorRig::image_elevation`] of the same object.
+    pub fn lidar_elevation_from_camera(&self, c: &LidarCentroid) -> Result<f32, CoreError> {
+        c.validate()?;
+        let p = self.lidar_to_robot(Point3::new(c.x, c.y, c.z));
+        let o = self.camera_origin_in_robot();
+        Ok(libm::atan2f(p.z - o.z, libm::hypotf(p.x - o.x, p.y - o.y)))
+    }
+
     /// Bearing of a LiDAR centroid from the robot's forward axis, seen from the robot
     /// origin, radians: the direction the robot must turn to face the target.
     pub fn lidar_bearing(&self, c: &LidarCentroid) -> Result<f32, CoreError> {
@@ -274,6 +284,25 @@ mod tests {
         let bi = r.image_bearing(&centroid(u, 300.0)).unwrap();
         let bl = r.lidar_bearing_from_camera(&p).unwrap();
         assert!((bi - bl).abs() < 1e-5, "{bi} vs {bl}");
+    }
+
+    #[test]
+    fn image_and_lidar_elevations_agree_for_the_same_point() {
+        let r = rig();
+        let cam = r.camera.translation;
+        // 3 m ahead, 1 m left and 0.5 m above the camera centre, in the lidar frame.
+        let p = LidarCentroid {
+            x: 3.0 + cam.x,
+            y: 1.0 + cam.y,
+            z: 0.5 + cam.z,
+            points: 5,
+        };
+        let k = r.intrinsics;
+        let c = centroid(k.cx - k.fx / 3.0, k.cy - k.fy * 0.5 / 3.0);
+        let ei = r.image_elevation(&c).unwrap();
+        let el = r.lidar_elevation_from_camera(&p).unwrap();
+        assert!((ei - el).abs() < 1e-5, "{ei} vs {el}");
+        assert!((el - libm::atan2f(0.5, libm::hypotf(3.0, 1.0))).abs() < 1e-5);
     }
 
     #[test]

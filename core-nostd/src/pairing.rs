@@ -6,6 +6,11 @@
 //! the most pairs wins, and among those the one with the least sum. With no gate
 //! (`f32::INFINITY`) and `n ≤ m` this is exactly the paper's assignment.
 //!
+//! [`Pairer::pair_angles`] pairs on the 2-D angle instead: azimuth and elevation, both
+//! seen from the camera's optical centre, each gated on its own, the cost being the
+//! angular distance `hypot(Δazimuth, Δelevation)`. A helmet lamp above the vest shares
+//! the vest's azimuth but not its elevation, so it no longer takes the vest's LiDAR cluster.
+//!
 //! Solved exactly by the Kuhn–Munkres (Hungarian) algorithm with potentials on the
 //! square matrix padded with zero-cost dummies, gated pairs costing a constant larger
 //! than any sum of allowed costs. Worst case `O(K³)` for `K = max(n, m) ≤ CAPACITY`:
@@ -80,6 +85,15 @@ pub fn bearing_difference(a: f32, b: f32) -> f32 {
     wrap_angle(a - b).abs()
 }
 
+/// A direction seen from the camera's optical centre, radians.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Angle2 {
+    /// Azimuth from the robot's forward axis, counter-clockwise positive.
+    pub azimuth: f32,
+    /// Elevation above the horizontal plane, up positive.
+    pub elevation: f32,
+}
+
 impl Pairer {
     /// Storage for pairings of up to [`CAPACITY`] centroids of each kind.
     pub const fn new() -> Self {
@@ -113,6 +127,37 @@ impl Pairer {
         })
     }
 
+    /// Pairs event directions with LiDAR directions (same origin and axes) on the 2-D
+    /// angle: a pair is refused when its azimuths differ by more than `azimuth_gate` or
+    /// its elevations by more than `elevation_gate` (radians, ≥ 0); an allowed pair costs
+    /// `hypot(Δazimuth, Δelevation)`.
+    pub fn pair_angles(
+        &mut self,
+        events: &[Angle2],
+        lidar: &[Angle2],
+        azimuth_gate: f32,
+        elevation_gate: f32,
+    ) -> Result<Pairing, CoreError> {
+        for a in events {
+            finite(a.azimuth, "event bearing")?;
+            finite(a.elevation, "event elevation")?;
+        }
+        for a in lidar {
+            finite(a.azimuth, "lidar bearing")?;
+            finite(a.elevation, "lidar elevation")?;
+        }
+        for g in [azimuth_gate, elevation_gate] {
+            if g.is_nan() || g < 0.0 {
+                return Err(CoreError::InvalidParameter("pairing gate"));
+            }
+        }
+        self.pair_gated(events.len(), lidar.len(), |i, j| {
+            let da = bearing_difference(events[i].azimuth, lidar[j].azimuth);
+            let de = (events[i].elevation - lidar[j].elevation).abs();
+            (da <= azimuth_gate && de <= elevation_gate).then(|| libm::hypotf(da, de))
+        })
+    }
+
     /// Pairs `n` rows with `m` columns by any finite, non-negative cost function,
     /// refusing pairs costing more than `gate`.
     pub fn pair_costs(
@@ -121,6 +166,28 @@ impl Pairer {
         m: usize,
         gate: f32,
         cost: impl Fn(usize, usize) -> f32,
+    ) -> Result<Pairing, CoreError> {
+        if gate.is_nan() || gate < 0.0 {
+            return Err(CoreError::InvalidParameter("pairing gate"));
+        }
+        self.pair_gated(n, m, |i, j| {
+            let c = cost(i, j);
+            // A non-finite or negative cost is passed on, for `pair_gated` to refuse.
+            if c.is_finite() && c > gate {
+                None
+            } else {
+                Some(c)
+            }
+        })
+    }
+
+    /// Pairs `n` rows with `m` columns; `cost` gives an allowed pair's finite,
+    /// non-negative cost, or `None` for a refused pair.
+    fn pair_gated(
+        &mut self,
+        n: usize,
+        m: usize,
+        cost: impl Fn(usize, usize) -> Option<f32>,
     ) -> Result<Pairing, CoreError> {
         if n > CAPACITY {
             return Err(CoreError::CapacityExceeded {
@@ -134,9 +201,6 @@ impl Pairer {
                 capacity: CAPACITY,
             });
         }
-        if gate.is_nan() || gate < 0.0 {
-            return Err(CoreError::InvalidParameter("pairing gate"));
-        }
         let k = n.max(m);
         let mut out = Pairing::default();
         if n == 0 || m == 0 {
@@ -146,11 +210,10 @@ impl Pairer {
         let mut max_allowed = 0.0f32;
         for i in 0..n {
             for j in 0..m {
-                let c = cost(i, j);
-                if !c.is_finite() || c < 0.0 {
-                    return Err(CoreError::NonFinite("pair cost"));
-                }
-                if c <= gate {
+                if let Some(c) = cost(i, j) {
+                    if !c.is_finite() || c < 0.0 {
+                        return Err(CoreError::NonFinite("pair cost"));
+                    }
                     max_allowed = max_allowed.max(c);
                 }
             }
@@ -160,8 +223,7 @@ impl Pairer {
         for i in 0..k {
             for j in 0..k {
                 self.cost[i + 1][j + 1] = if i < n && j < m {
-                    let c = cost(i, j);
-                    if c <= gate { c } else { refused }
+                    cost(i, j).unwrap_or(refused)
                 } else {
                     0.0
                 };
@@ -174,17 +236,17 @@ impl Pairer {
                 continue;
             }
             let (row, col) = (i - 1, j - 1);
-            if row < n && col < m {
-                let c = cost(row, col);
-                if c <= gate {
-                    // Capacity checked above: at most min(n, m) ≤ CAPACITY pairs.
-                    let _ = out.pairs.push(Pair {
-                        event: row,
-                        lidar: col,
-                        cost: c,
-                    });
-                    out.total_cost += c;
-                }
+            if row < n
+                && col < m
+                && let Some(c) = cost(row, col)
+            {
+                // Capacity checked above: at most min(n, m) ≤ CAPACITY pairs.
+                let _ = out.pairs.push(Pair {
+                    event: row,
+                    lidar: col,
+                    cost: c,
+                });
+                out.total_cost += c;
             }
         }
         out.pairs.sort_unstable_by_key(|p| p.event);
