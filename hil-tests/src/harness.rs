@@ -45,7 +45,9 @@ use subtrack_core::nmpc::NmpcParams;
 use subtrack_perception::events::evt3::Encoder;
 use subtrack_perception::fusion::NmpcController;
 use subtrack_perception::fusion::events::{EventParams, PacketDetector};
-use subtrack_perception::fusion::{CycleOutput, FusionNode, FusionParams, Input, default_rig};
+use subtrack_perception::fusion::{
+    Command, CycleOutput, FusionNode, FusionParams, Input, default_rig,
+};
 use subtrack_perception::lidar::cloud::{OUSTER_POINT_STEP, ouster_fields};
 use subtrack_perception::replay::{McapLogWriter, WriteError};
 use subtrack_perception::ros::{
@@ -886,6 +888,10 @@ fn run_with(
         // 2. The vehicle.
         if stages.time("vehicle", || plant.advance(t_us)) {
             offboard_ticks += 1;
+        } else {
+            // The autopilot holds the robot (no offboard, link lost): the wheels get
+            // zero, and the controller's rate limits must start from there.
+            node.set_applied_command(Command::default());
         }
         let (robot_now, robot_yaw, _) = plant.truth();
         min_wall = min_wall.min(mine.wall_clearance(robot_now));

@@ -61,6 +61,12 @@ pub trait Controller {
         pose: &Pose2,
         reference: &Reference,
     ) -> Result<ControlOutput, CoreError>;
+
+    /// Tells the controller which command the vehicle actually applied last (zero
+    /// while the node stopped it, the bridge held it or the link was lost; the
+    /// clamped one after the raw-cloud guard), so its rate limits continue from what
+    /// the wheels do, not from what it asked for. A stateless law ignores it.
+    fn set_applied(&mut self, command: Command);
 }
 
 impl<C: Controller + ?Sized> Controller for Box<C> {
@@ -71,6 +77,10 @@ impl<C: Controller + ?Sized> Controller for Box<C> {
         reference: &Reference,
     ) -> Result<ControlOutput, CoreError> {
         (**self).control(t_us, pose, reference)
+    }
+
+    fn set_applied(&mut self, command: Command) {
+        (**self).set_applied(command);
     }
 }
 
@@ -142,6 +152,8 @@ impl Controller for Pursuit {
             status: "pursuit",
         })
     }
+
+    fn set_applied(&mut self, _command: Command) {}
 }
 
 /// The core's NMPC behind [`Controller`]: it keeps the previous command for the
@@ -181,5 +193,12 @@ impl Controller for NmpcController {
         )?;
         self.u_prev = sol.command;
         Ok(ControlOutput::from_solution(&sol))
+    }
+
+    fn set_applied(&mut self, command: Command) {
+        self.u_prev = subtrack_core::nmpc::Twist {
+            v: command.v,
+            omega: command.omega,
+        };
     }
 }

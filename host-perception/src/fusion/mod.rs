@@ -187,7 +187,8 @@ pub struct Target {
 pub struct CycleOutput {
     /// Cycle time, µs (the scan's middle, or the window's middle without LiDAR).
     pub t_us: TimeUs,
-    /// The robot pose used (identity when no odometry has arrived).
+    /// The robot pose used (identity when no odometry has arrived: detections are then
+    /// tracked in the robot's own frame, and the command is a stop, `no_pose`).
     pub pose: Pose2,
     /// Whether `pose` came from odometry.
     pub have_pose: bool,
@@ -320,6 +321,13 @@ impl<E: EventSource, C: Controller> FusionNode<E, C> {
     /// Time spent per stage so far.
     pub fn times(&self) -> StageTimes {
         self.times
+    }
+
+    /// Tells the controller which command the vehicle actually applied (zero while the
+    /// bridge held the robot or the link was down), so the next command's rate limits
+    /// start from it rather than from the last one asked for.
+    pub fn set_applied_command(&mut self, command: Command) {
+        self.controller.set_applied(command);
     }
 
     /// The event source (for its own statistics).
@@ -519,8 +527,12 @@ impl<E: EventSource, C: Controller> FusionNode<E, C> {
         }
         let t1 = std::time::Instant::now();
         self.times.fuse += t1.saturating_duration_since(t_fuse);
-        let control = if pose_stale {
-            Ok(ControlOutput::stop("pose_stale"))
+        // Without a pose, or with a stale one, the robot does not know where it is: it
+        // stops, and the controller's rate limits restart from that stop.
+        let control = if !have_pose || pose_stale {
+            let stop = ControlOutput::stop(if have_pose { "pose_stale" } else { "no_pose" });
+            self.controller.set_applied(stop.command);
+            Ok(stop)
         } else {
             self.controller.control(t_us, &pose, &d.reference)
         };
