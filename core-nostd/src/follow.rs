@@ -107,6 +107,10 @@ pub struct Decision {
     pub track: Option<PersonEstimate>,
     /// The reference of this cycle.
     pub reference: Reference,
+    /// Whether this cycle's pose jumped farther from the last one than the robot can
+    /// move (an odometry reset or relocalisation): all world-frame state was reset
+    /// before the cycle ([`Tracker::reset`]).
+    pub odometry_jump: bool,
 }
 
 /// How many distractors (reflectors seen while the person was tracked elsewhere) are remembered.
@@ -153,6 +157,25 @@ pub const REACQUIRE_RATE: f32 = 1.0;
 /// reflecting ahead may be taken (the operator can always reset).
 pub const REACQUIRE_WINDOW_US: TimeUs = 10_000_000;
 
+/// A pose this much faster than any robot here moves (the bases' top speed is 1.2 m/s,
+/// with margin for odometry noise and interpolation) is an odometry jump, m/s.
+pub const ODOMETRY_JUMP_SPEED: f32 = 2.5;
+/// A heading change this much faster than any base turns (1.6 rad/s at most) is an
+/// odometry jump, rad/s.
+pub const ODOMETRY_JUMP_TURN_RATE: f32 = 3.5;
+/// Slack on top of [`ODOMETRY_JUMP_SPEED`] · dt, metres, and on
+/// [`ODOMETRY_JUMP_TURN_RATE`] · dt, radians: odometry noise between two cycles.
+pub const ODOMETRY_JUMP_SLACK: f32 = 0.1;
+
+/// Whether the pose moved from `a` to `b` in `dt_us` faster than physics allows.
+pub fn odometry_jumped(a: &Pose2, b: &Pose2, dt_us: TimeUs) -> bool {
+    let dt = dt_us as f32 * 1e-6;
+    let step = a.position().distance(b.position());
+    let turn = wrap_angle(b.yaw - a.yaw).abs();
+    step > ODOMETRY_JUMP_SPEED * dt + ODOMETRY_JUMP_SLACK
+        || turn > ODOMETRY_JUMP_TURN_RATE * dt + ODOMETRY_JUMP_SLACK
+}
+
 /// A fused candidate farther than this from the tracked person is remembered as a distractor, metres.
 const DISTRACTOR_MIN_SEPARATION: f32 = 1.0;
 
@@ -180,6 +203,8 @@ pub struct Tracker {
     /// lost, a new one starts only within a walker's reach of it.
     lost: Option<(PersonEstimate, TimeUs)>,
     last_t: Option<TimeUs>,
+    /// The previous cycle's pose and time, to detect odometry jumps.
+    last_pose: Option<(TimeUs, Pose2)>,
 }
 
 impl Tracker {
@@ -194,6 +219,7 @@ impl Tracker {
             distractors: Vec::new(),
             lost: None,
             last_t: None,
+            last_pose: None,
         })
     }
 
@@ -244,10 +270,17 @@ impl Tracker {
         &self.track
     }
 
-    /// Forgets the person (e.g. after an odometry jump moved the world frame).
+    /// Forgets everything held in the world frame: the person's track, the lost
+    /// person, the distractors, the latched hold pose, the last time and pose. Called
+    /// on an odometry jump (the world frame moved under them) and after a lost
+    /// covariance; the next cycle starts afresh, at any time.
     pub fn reset(&mut self) {
         self.track.clear();
         self.lost = None;
+        self.distractors.clear();
+        self.logic.reset();
+        self.last_t = None;
+        self.last_pose = None;
     }
 
     /// The person lost last, and how long their range has been unknown by `t_us`
@@ -312,6 +345,13 @@ impl Tracker {
                 capacity: CAPACITY,
             });
         }
+        let odometry_jump = self
+            .last_pose
+            .is_some_and(|(t0, p0)| odometry_jumped(&p0, pose, t_us.saturating_sub(t0)));
+        if odometry_jump {
+            self.reset();
+        }
+        self.last_pose = Some((t_us, *pose));
         let rig = self.params.rig;
         let mut event_bearings: Vec<f32, CAPACITY> = Vec::new();
         let mut event_angles: Vec<Angle2, CAPACITY> = Vec::new();
@@ -445,6 +485,7 @@ impl Tracker {
             observation,
             track,
             reference,
+            odometry_jump,
         })
     }
 
@@ -596,10 +637,16 @@ pub struct FollowParams {
 /// What one cycle of the follower decided.
 #[derive(Debug, Clone)]
 pub struct FollowOutput<const N: usize> {
-    /// The tracker's decision (pairing, person, reference).
+    /// The tracker's decision (pairing, person, reference); on a braked cycle, nothing
+    /// seen and a hold where the robot is.
     pub decision: Decision,
-    /// The controller's solution; its `command` is what to send.
+    /// The controller's solution; its `command` is what to send. On a braked cycle,
+    /// status [`SolveStatus::NumericalError`](crate::nmpc::SolveStatus::NumericalError)
+    /// and a command that brakes from the last one within the rate limits.
     pub solution: Solution<f32, N>,
+    /// Why this cycle braked instead of following (a stage refused its input, or the
+    /// track's covariance was lost and the tracker reset); `None` on a normal cycle.
+    pub fault: Option<CoreError>,
 }
 
 /// The tracker followed by the core's NMPC: centroids and a pose in, a command out.
@@ -642,20 +689,96 @@ impl<const N: usize> Follower<N> {
         self.last_command = command;
     }
 
-    /// One cycle: the tracker, then one NMPC solve towards its reference.
+    /// One cycle: the tracker, then one NMPC solve towards its reference. Always a
+    /// command: when a stage refuses this cycle's input (bad centroids or pose, time
+    /// going backwards, a lost track covariance), the command brakes from the last one
+    /// within the rate limits and [`FollowOutput::fault`] says why; after an internal
+    /// failure (not the caller's input) the tracker and the warm start are reset.
     pub fn step(
         &mut self,
         t_us: TimeUs,
         pose: &Pose2,
         events: &[ImageCentroid],
         lidar: &[LidarCentroid],
-    ) -> Result<FollowOutput<N>, CoreError> {
-        let decision = self.tracker.update(t_us, pose, events, lidar)?;
-        let solution =
-            self.nmpc
-                .solve(pose, self.last_command, &Target::from(&decision.reference))?;
-        self.last_command = solution.command;
-        Ok(FollowOutput { decision, solution })
+    ) -> FollowOutput<N> {
+        let decision = match self.tracker.update(t_us, pose, events, lidar) {
+            Ok(d) => d,
+            Err(e) => return self.brake(pose, e),
+        };
+        match self
+            .nmpc
+            .solve(pose, self.last_command, &Target::from(&decision.reference))
+        {
+            Ok(solution) => {
+                self.last_command = solution.command;
+                FollowOutput {
+                    decision,
+                    solution,
+                    fault: None,
+                }
+            }
+            Err(e) => self.brake(pose, e),
+        }
+    }
+
+    /// A braked cycle: the last command brought towards zero by one step of the rate
+    /// limits, a hold where the robot is, and the fault.
+    fn brake(&mut self, pose: &Pose2, fault: CoreError) -> FollowOutput<N> {
+        if fault == CoreError::NonFinite("track covariance") {
+            self.reset();
+        }
+        let p = self.nmpc.params();
+        let u = self.last_command;
+        let command = Twist {
+            v: u.v - u.v.clamp(-p.dv_max, p.dv_max),
+            omega: u.omega - u.omega.clamp(-p.domega_max, p.domega_max),
+        };
+        let command = if admissible(&command, p) {
+            command
+        } else {
+            Twist::default()
+        };
+        self.last_command = command;
+        let here = if pose.validate().is_ok() {
+            *pose
+        } else {
+            Pose2::default()
+        };
+        let reference = Reference {
+            case: Case::Hold,
+            predicted: false,
+            goal: here,
+            goal_fixed: true,
+            person: None,
+            standoff: self.tracker.params.reference.standoff,
+        };
+        let solution = Solution {
+            status: crate::nmpc::SolveStatus::NumericalError,
+            sqp_iterations: 0,
+            qp_iterations: 0,
+            cost: 0.0,
+            min_distance: f32::INFINITY,
+            max_violation: 0.0,
+            command,
+            inputs: [command; N],
+            states: [crate::nmpc::PlanPose::default(); N],
+        };
+        FollowOutput {
+            decision: Decision {
+                event_bearings: Vec::new(),
+                lidar_bearings: Vec::new(),
+                lidar_world: Vec::new(),
+                pairing: Pairing::default(),
+                chosen: None,
+                camera_event: None,
+                observation: Observation::None,
+                track: None,
+                reference,
+                odometry_jump: false,
+            },
+            solution,
+            fault: Some(fault),
+        }
     }
 }
 
@@ -742,7 +865,7 @@ mod tests {
         let pose = Pose2::new(0.0, 0.0, 0.0);
         let person = Point3::new(4.0, 0.5, 1.2);
         let (e, l) = see(&p, &pose, person);
-        let out = f.step(0, &pose, &[e], &[l]).unwrap();
+        let out = f.step(0, &pose, &[e], &[l]);
         assert_eq!(out.decision.reference.case, Case::Both);
         let w = out.decision.chosen.as_ref().unwrap().world;
         assert!(w.xy().distance(person.xy()) < 1e-4);
@@ -768,7 +891,7 @@ mod tests {
             let (pe, pl) = see(&p, &pose, person);
             let (se, sl) = see(&p, &pose, sign);
             // The sign's clusters come first, and the person walks away from it.
-            let out = f.step(k * 100_000, &pose, &[se, pe], &[sl, pl]).unwrap();
+            let out = f.step(k * 100_000, &pose, &[se, pe], &[sl, pl]);
             if k == 0 {
                 // Without a track, the pair nearest the forward axis starts it.
                 assert_eq!(out.decision.chosen.as_ref().map(|c| c.clusters[0]), Some(1));
@@ -790,17 +913,17 @@ mod tests {
         let mut t = 0;
         for k in 0..5 {
             let (e, l) = see(&p, &pose, Point3::new(4.0 + 0.05 * k as f32, 0.0, 1.2));
-            f.step(t, &pose, &[e], &[l]).unwrap();
+            f.step(t, &pose, &[e], &[l]);
             t += 100_000;
         }
         let (e, l) = see(&p, &pose, Point3::new(4.25, 0.0, 1.2));
-        let out = f.step(t, &pose, &[], &[l]).unwrap();
+        let out = f.step(t, &pose, &[], &[l]);
         assert_eq!(out.decision.reference.case, Case::LidarOnly);
         t += 100_000;
-        let out = f.step(t, &pose, &[e], &[]).unwrap();
+        let out = f.step(t, &pose, &[e], &[]);
         assert_eq!(out.decision.reference.case, Case::CameraOnly);
         t += 100_000;
-        let out = f.step(t, &pose, &[], &[]).unwrap();
+        let out = f.step(t, &pose, &[], &[]);
         assert_eq!(
             (
                 out.decision.reference.case,
@@ -810,7 +933,7 @@ mod tests {
         );
         // Past the coast timeout the track is gone: hold where the person was lost.
         t += 3_000_000;
-        let out = f.step(t, &pose, &[], &[]).unwrap();
+        let out = f.step(t, &pose, &[], &[]);
         assert_eq!(
             (
                 out.decision.reference.case,
@@ -831,7 +954,7 @@ mod tests {
         let (mut e2, mut l2) = see(&p, &pose, Point3::new(4.05, 0.52, 1.3));
         l2.points = 60;
         e2.v = 250.0;
-        let out = f.step(0, &pose, &[e1, e2], &[l1, l2]).unwrap();
+        let out = f.step(0, &pose, &[e1, e2], &[l1, l2]);
         assert_eq!(out.decision.pairing.pairs.len(), 2);
         let c = out.decision.chosen.unwrap();
         assert_eq!(c.clusters.as_slice(), &[0, 1]);
@@ -853,12 +976,12 @@ mod tests {
         let mut t = 0;
         for k in 0..5 {
             let (e, l) = see(&p, &pose, Point3::new(4.0 + 0.05 * k as f32, 0.5, 1.2));
-            f.step(t, &pose, &[e], &[l]).unwrap();
+            f.step(t, &pose, &[e], &[l]);
             t += 100_000;
         }
         let (_, pl) = see(&p, &pose, Point3::new(4.25, 0.5, 1.2));
         let (se, sl) = see(&p, &pose, sign);
-        let out = f.step(t, &pose, &[se], &[sl, pl]).unwrap();
+        let out = f.step(t, &pose, &[se], &[sl, pl]);
         assert_eq!(out.decision.reference.case, Case::LidarOnly);
         assert_eq!(out.decision.chosen.unwrap().clusters.as_slice(), &[1]);
     }
@@ -874,7 +997,7 @@ mod tests {
             let person = Point3::new(3.0, 0.1 - 0.05 * k as f32, 1.2);
             let (pe, pl) = see(&p, &pose, person);
             let (se, sl) = see(&p, &pose, sign);
-            f.step(t, &pose, &[pe, se], &[pl, sl]).unwrap();
+            f.step(t, &pose, &[pe, se], &[pl, sl]);
             t += 100_000;
         }
         assert_eq!(
@@ -887,7 +1010,7 @@ mod tests {
         // The person vanishes past the coast timeout; the sign stays in view.
         t += 2_000_000;
         let (se, sl) = see(&p, &pose, sign);
-        let out = f.step(t, &pose, &[se], &[sl]).unwrap();
+        let out = f.step(t, &pose, &[se], &[sl]);
         assert!(
             out.decision.chosen.is_none(),
             "the sign was taken: {:?} {:?} {:?}",
@@ -898,7 +1021,7 @@ mod tests {
         // The person comes back to the side: re-acquired.
         t += 100_000;
         let (pe, pl) = see(&p, &pose, Point3::new(3.5, -1.5, 1.2));
-        let out = f.step(t, &pose, &[se, pe], &[sl, pl]).unwrap();
+        let out = f.step(t, &pose, &[se, pe], &[sl, pl]);
         assert_eq!(out.decision.chosen.map(|c| c.clusters[0]), Some(1));
     }
 
@@ -912,13 +1035,13 @@ mod tests {
         for _ in 0..10 {
             let (pe, pl) = see(&p, &pose, Point3::new(4.0, 0.0, 1.2));
             let (se, sl) = see(&p, &pose, sign);
-            f.step(t, &pose, &[pe, se], &[pl, sl]).unwrap();
+            f.step(t, &pose, &[pe, se], &[pl, sl]);
             t += 100_000;
         }
         // The person is out of sight for a second: the grown gate would reach the sign.
         for _ in 0..10 {
             let (se, sl) = see(&p, &pose, sign);
-            let out = f.step(t, &pose, &[se], &[sl]).unwrap();
+            let out = f.step(t, &pose, &[se], &[sl]);
             assert!(
                 out.decision.chosen.is_none(),
                 "took the sign: {:?}",
@@ -933,7 +1056,7 @@ mod tests {
         let mut t = 0;
         for _ in 0..10 {
             let (e, l) = see(p, pose, Point3::new(4.0, 0.0, 1.2));
-            f.step(t, pose, &[e], &[l]).unwrap();
+            f.step(t, pose, &[e], &[l]);
             t += 100_000;
         }
         t
@@ -942,7 +1065,7 @@ mod tests {
     /// `cycles` cycles of 0.1 s seeing nothing from `pose`, from `t`; returns the next time.
     fn unseen(f: &mut Follower<H>, pose: &Pose2, mut t: TimeUs, cycles: usize) -> TimeUs {
         for _ in 0..cycles {
-            f.step(t, pose, &[], &[]).unwrap();
+            f.step(t, pose, &[], &[]);
             t += 100_000;
         }
         t
@@ -959,12 +1082,12 @@ mod tests {
         t = unseen(&mut f, &pose, t, 8);
         let far = Point3::new(4.0, 2.2, 1.2);
         let (e, l) = see(&p, &pose, far);
-        let out = f.step(t, &pose, &[e], &[l]).unwrap();
+        let out = f.step(t, &pose, &[e], &[l]);
         assert!(out.decision.chosen.is_none(), "{:?}", out.decision.chosen);
         // The person themselves, 0.3 m on, is taken back.
         t += 100_000;
         let (e, l) = see(&p, &pose, Point3::new(4.3, 0.0, 1.2));
-        let out = f.step(t, &pose, &[e], &[l]).unwrap();
+        let out = f.step(t, &pose, &[e], &[l]);
         assert_eq!(out.decision.reference.case, Case::Both);
     }
 
@@ -978,10 +1101,10 @@ mod tests {
         // 1.2 m), then a lone reflective cluster 1.2 m off: not the person.
         t = unseen(&mut f, &pose, t, 8);
         let (_, l) = see(&p, &pose, Point3::new(4.0, 1.2, 1.2));
-        let out = f.step(t, &pose, &[], &[l]).unwrap();
+        let out = f.step(t, &pose, &[], &[l]);
         assert!(out.decision.chosen.is_none(), "{:?}", out.decision.chosen);
         let (_, l) = see(&p, &pose, Point3::new(4.1, 0.2, 1.2));
-        let out = f.step(t + 100_000, &pose, &[], &[l]).unwrap();
+        let out = f.step(t + 100_000, &pose, &[], &[l]);
         assert_eq!(out.decision.reference.case, Case::LidarOnly);
     }
 
@@ -998,18 +1121,18 @@ mod tests {
         // the last range: reach 1 + 1.0 m/s · 2 s = 3 m) ...
         let sign = Point3::new(4.5, -4.0, 1.2);
         let (e, l) = see(&p, &pose, sign);
-        let out = f.step(t, &pose, &[e], &[l]).unwrap();
+        let out = f.step(t, &pose, &[e], &[l]);
         assert!(out.decision.chosen.is_none(), "{:?}", out.decision.chosen);
         // ... the person reappearing near there is,
         let (e, l) = see(&p, &pose, Point3::new(4.6, 0.3, 1.2));
-        let out = f.step(t + 100_000, &pose, &[e], &[l]).unwrap();
+        let out = f.step(t + 100_000, &pose, &[e], &[l]);
         assert!(out.decision.chosen.is_some());
         // and after the window anyone blinking and reflecting ahead may be taken.
         let mut g = Follower::<H>::new(p).unwrap();
         let mut t = track_person_at(&mut g, &p, &pose);
         t += REACQUIRE_WINDOW_US + 2_000_000;
         let (e, l) = see(&p, &pose, sign);
-        let out = g.step(t, &pose, &[e], &[l]).unwrap();
+        let out = g.step(t, &pose, &[e], &[l]);
         assert!(out.decision.chosen.is_some());
     }
 
@@ -1019,11 +1142,13 @@ mod tests {
         let mut f = Follower::<H>::new(p).unwrap();
         let pose = Pose2::new(0.0, 0.0, 0.0);
         let mut t = track_person_at(&mut f, &p, &pose);
-        // The robot has turned away (1.2 rad) and sees nothing until the track is gone.
+        // The robot turns away (to 1.2 rad, at 1.5 rad/s) and sees nothing until the
+        // track is gone.
         let turned = Pose2::new(0.0, 0.0, 1.2);
         let mut last = None;
-        for _ in 0..25 {
-            last = Some(f.step(t, &turned, &[], &[]).unwrap());
+        for k in 0..25 {
+            let yaw = (0.15 * (k + 1) as f32).min(1.2);
+            last = Some(f.step(t, &Pose2::new(0.0, 0.0, yaw), &[], &[]));
             t += 100_000;
         }
         let r = last.unwrap().decision.reference;
@@ -1043,13 +1168,13 @@ mod tests {
         let mut t = 0;
         for _ in 0..10 {
             let (e, l) = see(&p, &pose, Point3::new(4.0, 0.5, 1.2));
-            f.step(t, &pose, &[e], &[l]).unwrap();
+            f.step(t, &pose, &[e], &[l]);
             t += 100_000;
         }
         // 3 s of camera only: twice the coast timeout.
         for _ in 0..30 {
             let (e, _) = see(&p, &pose, Point3::new(4.0, 0.5, 1.2));
-            let out = f.step(t, &pose, &[e], &[]).unwrap();
+            let out = f.step(t, &pose, &[e], &[]);
             assert_eq!(out.decision.reference.case, Case::CameraOnly);
             t += 100_000;
         }
@@ -1058,7 +1183,7 @@ mod tests {
             "the track survived"
         );
         let (e, l) = see(&p, &pose, Point3::new(4.0, 0.5, 1.2));
-        let out = f.step(t, &pose, &[e], &[l]).unwrap();
+        let out = f.step(t, &pose, &[e], &[l]);
         assert_eq!(out.decision.reference.case, Case::Both);
     }
 
@@ -1072,13 +1197,116 @@ mod tests {
             ..Default::default()
         };
         assert_eq!(
-            f.step(0, &pose, &[], &[nan]).err(),
+            f.step(0, &pose, &[], &[nan]).fault,
             Some(CoreError::NonFinite("lidar centroid x"))
         );
-        f.step(10, &pose, &[], &[]).unwrap();
+        f.step(10, &pose, &[], &[]);
         assert_eq!(
-            f.step(5, &pose, &[], &[]).err(),
+            f.step(5, &pose, &[], &[]).fault,
             Some(CoreError::TimeWentBackwards("tracker update"))
         );
+    }
+
+    #[test]
+    fn a_refused_cycle_brakes_with_a_status_and_the_follower_goes_on() {
+        let p = params();
+        let mut f = Follower::<H>::new(p).unwrap();
+        let pose = Pose2::new(0.0, 0.0, 0.0);
+        let person = Point3::new(8.0, 0.0, 1.2);
+        let mut t = 0;
+        for _ in 0..15 {
+            let (e, l) = see(&p, &pose, person);
+            assert!(f.step(t, &pose, &[e], &[l]).fault.is_none());
+            t += 100_000;
+        }
+        let v0 = f.last_command().v;
+        assert!(v0 > 2.0 * p.nmpc.dv_max, "at speed: {v0}");
+        let nan = LidarCentroid {
+            x: f32::NAN,
+            ..Default::default()
+        };
+        let out = f.step(t, &pose, &[], &[nan]);
+        assert_eq!(out.fault, Some(CoreError::NonFinite("lidar centroid x")));
+        // One step of the rate limit towards zero, not a jump to zero or no command.
+        assert!(
+            (out.solution.command.v - (v0 - p.nmpc.dv_max)).abs() < 1e-5,
+            "{:?}",
+            out.solution.command
+        );
+        assert!(admissible(&out.solution.command, &p.nmpc));
+        assert_eq!(out.decision.reference.case, Case::Hold);
+        assert_eq!(f.last_command(), out.solution.command);
+        let out = f.step(t, &Pose2::new(f32::NAN, 0.0, 0.0), &[], &[]);
+        assert_eq!(out.fault, Some(CoreError::NonFinite("pose x")));
+        assert!(admissible(&out.solution.command, &p.nmpc));
+        assert!(out.solution.command.v < v0 - p.nmpc.dv_max);
+        // The next clean cycle follows again.
+        let (e, l) = see(&p, &pose, person);
+        let out = f.step(t + 100_000, &pose, &[e], &[l]);
+        assert!(out.fault.is_none());
+        assert_eq!(out.decision.reference.case, Case::Both);
+    }
+
+    #[test]
+    fn reset_forgets_every_world_frame_state() {
+        let p = params();
+        let mut f = Follower::<H>::new(p).unwrap();
+        let pose = Pose2::new(0.0, 0.0, 0.0);
+        let sign = Point3::new(5.0, 1.2, 1.6);
+        let mut t = 0;
+        for k in 0..10 {
+            let (pe, pl) = see(&p, &pose, Point3::new(3.0, 0.1 - 0.05 * k as f32, 1.2));
+            let (se, sl) = see(&p, &pose, sign);
+            f.step(t, &pose, &[pe, se], &[pl, sl]);
+            t += 100_000;
+        }
+        assert_eq!(f.tracker().distractors().len(), 1);
+        // Lost past the coast timeout: the hold pose is latched here.
+        t = unseen(&mut f, &pose, t + 2_000_000, 2);
+        f.reset();
+        assert!(f.tracker().distractors().is_empty());
+        assert!(f.tracker().track().estimate().is_none());
+        // The last time is forgotten (a restarted clock is accepted) and so is the
+        // latched hold: holding starts afresh where the robot now is.
+        let moved = Pose2::new(0.5, 0.2, 0.0);
+        let out = f.step(0, &moved, &[], &[]);
+        assert!(out.fault.is_none(), "{:?}", out.fault);
+        assert_eq!(out.decision.reference.goal.position(), moved.position());
+        assert!(t > 0);
+    }
+
+    #[test]
+    fn an_odometry_jump_resets_the_world_frame_state() {
+        let p = params();
+        let mut f = Follower::<H>::new(p).unwrap();
+        let pose = Pose2::new(0.0, 0.0, 0.0);
+        let sign = Point3::new(5.0, 1.2, 1.6);
+        let mut t = 0;
+        for k in 0..10 {
+            let (pe, pl) = see(&p, &pose, Point3::new(3.0, 0.1 - 0.05 * k as f32, 1.2));
+            let (se, sl) = see(&p, &pose, sign);
+            assert!(
+                !f.step(t, &pose, &[pe, se], &[pl, sl])
+                    .decision
+                    .odometry_jump
+            );
+            t += 100_000;
+        }
+        assert_eq!(f.tracker().distractors().len(), 1);
+        // Driving at full speed moves 0.12 m in a cycle: no jump.
+        let driven = Pose2::new(0.12, 0.0, 0.02);
+        let out = f.step(t, &driven, &[], &[]);
+        assert!(!out.decision.odometry_jump);
+        assert!(f.tracker().track().estimate().is_some());
+        t += 100_000;
+        // The odometry moves 0.5 m and 5 degrees in one cycle: the world frame moved.
+        let jumped = Pose2::new(0.62, 0.0, 0.11);
+        let out = f.step(t, &jumped, &[], &[]);
+        assert!(out.decision.odometry_jump);
+        assert!(out.fault.is_none());
+        assert!(f.tracker().distractors().is_empty());
+        assert!(f.tracker().track().estimate().is_none());
+        assert!(odometry_jumped(&driven, &jumped, 100_000));
+        assert!(!odometry_jumped(&pose, &jumped, 1_000_000));
     }
 }

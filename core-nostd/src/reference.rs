@@ -218,6 +218,11 @@ impl ReferenceLogic {
         &self.params
     }
 
+    /// Forgets the latched hold pose (it lies in a world frame that may have moved).
+    pub fn reset(&mut self) {
+        self.hold = None;
+    }
+
     /// The reference for this cycle, from the robot pose, this cycle's observation
     /// and the track's estimate of the person (if it has one).
     pub fn update(

@@ -196,11 +196,9 @@ fn main() -> ! {
         }
         // The whole cycle: pairing, track, reference, NMPC and the MAVLink packing.
         let start = cortex_m::peripheral::SYST::get_current();
+        // Always a command: a step the follower refuses brakes, and the loop goes on.
         let result = runner.step(&step);
         let ticks = elapsed(start);
-        let Ok(result) = result else {
-            fail(&mut out, "follower step failed")
-        };
         if result.iterations.0 > follow_params().nmpc.max_sqp_iterations {
             cold_ticks[cold] = ticks;
             cold += 1;
