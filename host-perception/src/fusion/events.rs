@@ -8,9 +8,11 @@
 
 use super::EventSource;
 use super::align::EventWindow;
+use crate::events::cluster::JoinConfig;
 use crate::events::detector::{Detector, DetectorConfig, Window};
 use crate::events::{AnyDecoder, Event, EventSink, Geometry};
 use crate::ros::EventPacket;
+use subtrack_core::ImageCentroid;
 use subtrack_core::TimeUs;
 
 /// Settings of the event side: the detector's, less the geometry (from the packets).
@@ -25,14 +27,47 @@ pub struct EventParams {
 }
 
 impl Default for EventParams {
+    /// The detector's defaults, with the fragments of one patch joined for the default
+    /// rig (fx 823 px) and LiDAR (1024 columns).
     fn default() -> Self {
         let d = DetectorConfig::new(Geometry::IMX636);
+        let mut cluster = d.cluster;
+        cluster.join = Some(JoinConfig::for_lidar(
+            1024,
+            subtrack_core::frames::PAPER_RIG.intrinsics.fx,
+        ));
         Self {
             filter: d.filter,
-            cluster: d.cluster,
+            cluster,
             window_us: d.window_us,
         }
     }
+}
+
+/// How well an event cluster looks like a reflector lit by this robot's LiDAR: its
+/// locked pixels (the area blinking at one frequency), discounted by how far its
+/// frequency is from the scan rate `scan_hz` (halved at 10 % off). Unlike the event
+/// count, it does not favour a fragment with a few busy pixels over a whole small sign.
+pub fn quality(c: &ImageCentroid, scan_hz: f32) -> f32 {
+    let off = if scan_hz > 0.0 {
+        (c.freq_hz - scan_hz).abs() / scan_hz
+    } else {
+        0.0
+    };
+    c.pixels as f32 / (1.0 + (off / 0.1) * (off / 0.1))
+}
+
+/// Keeps the `capacity` clusters of best [`quality`] (ties: more events, then smaller
+/// column, so the choice is deterministic), in order of quality; drops invalid ones.
+pub fn keep_best(centroids: &mut Vec<ImageCentroid>, capacity: usize, scan_hz: f32) {
+    centroids.retain(|c| c.validate().is_ok());
+    centroids.sort_by(|a, b| {
+        quality(b, scan_hz)
+            .total_cmp(&quality(a, scan_hz))
+            .then(b.events.cmp(&a.events))
+            .then(a.u.total_cmp(&b.u))
+    });
+    centroids.truncate(capacity);
 }
 
 /// Decoder and detector, made when the first packet tells the encoding and geometry.

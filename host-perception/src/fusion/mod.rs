@@ -195,8 +195,10 @@ pub struct CycleOutput {
     /// Whether the odometry at the cycle's time was older than [`FusionParams::pose_timeout_us`]:
     /// this cycle's detections were withheld from the track and the command is a stop.
     pub pose_stale: bool,
-    /// The event window used, if any.
+    /// The event window used, if any (its clusters: those that entered pairing).
     pub window: Option<EventWindow>,
+    /// The window's clusters before the cut to the pairing capacity.
+    pub event_clusters_detected: usize,
     /// Bearings of the window's clusters, radians.
     pub event_bearings: Vec<f32>,
     /// Whether a LiDAR scan was part of this cycle.
@@ -485,14 +487,15 @@ impl<E: EventSource, C: Controller> FusionNode<E, C> {
             .age_us(t_us)
             .is_some_and(|age| age > self.params.pose_timeout_us);
 
-        // Event side: at most CAPACITY clusters, the ones with the most events.
+        // Event side: at most CAPACITY clusters (fragments were joined by the detector),
+        // the ones of best quality.
         let mut centroids: Vec<ImageCentroid> = window
             .as_ref()
             .map(|w| w.centroids.clone())
             .unwrap_or_default();
-        centroids.retain(|c| c.validate().is_ok());
-        centroids.sort_by_key(|c| std::cmp::Reverse(c.events));
-        centroids.truncate(CAPACITY);
+        let event_clusters_detected = centroids.len();
+        let scan_hz = 1e6 / self.params.scan_period_us as f32;
+        events::keep_best(&mut centroids, CAPACITY, scan_hz);
 
         // LiDAR side: m = n + 1 for K-means.
         let (lidar_stats, mut lidar_clusters) = match scan {
@@ -547,6 +550,7 @@ impl<E: EventSource, C: Controller> FusionNode<E, C> {
                 w.centroids = centroids;
                 w
             }),
+            event_clusters_detected,
             event_bearings: d.event_bearings.to_vec(),
             have_scan: scan.is_some(),
             lidar_stats,

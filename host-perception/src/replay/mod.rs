@@ -179,8 +179,11 @@ pub struct Summary {
     pub cycles: u64,
     /// Event windows detected.
     pub event_windows: u64,
-    /// Event clusters over all cycles.
+    /// Event clusters over all cycles that entered pairing (after the cut to
+    /// [`subtrack_core::pairing::CAPACITY`]).
     pub event_clusters: u64,
+    /// Event clusters over all cycles as detected (fragments joined), before the cut.
+    pub event_clusters_detected: u64,
     /// LiDAR clusters over all cycles.
     pub lidar_clusters: u64,
     /// Cycles in which both sensors located the person.
@@ -303,8 +306,15 @@ impl std::fmt::Display for Summary {
         }
         writeln!(
             f,
-            "detections: {} cycles, {} event windows, {} event clusters, {} LiDAR clusters, {} fused",
-            self.cycles, self.event_windows, self.event_clusters, self.lidar_clusters, self.fused
+            "detections: {} cycles, {} event windows, {} event clusters ({} detected, {} cut), {} LiDAR clusters, {} fused",
+            self.cycles,
+            self.event_windows,
+            self.event_clusters,
+            self.event_clusters_detected,
+            self.event_clusters_detected
+                .saturating_sub(self.event_clusters),
+            self.lidar_clusters,
+            self.fused
         )?;
         writeln!(
             f,
@@ -517,6 +527,7 @@ impl<W: Write + Seek, E: EventSource, C: Controller> Run<'_, W, E, C> {
     fn drain(&mut self) -> Result<(), ReplayError> {
         let tw = Instant::now();
         for c in self.cycles.drain(..) {
+            self.summary.event_clusters_detected += c.event_clusters_detected as u64;
             self.out_writer
                 .write(&mut self.writer, &c, &mut self.summary)?;
         }
