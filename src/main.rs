@@ -59,7 +59,7 @@ fn main() -> ExitCode {
             Command::Replay(a) => cmd::replay::run(a, &cfg),
             Command::Events(c) => cmd::events::run(c, &cfg),
             Command::Lidar(c) => cmd::lidar::run(c, &cfg),
-            Command::Nmpc(a) => cmd::nmpc::run(a),
+            Command::Nmpc(a) => cmd::nmpc::run(a, &cfg),
             Command::Config(c) => cmd::config::run(c, &cfg),
             Command::Mavlink(c) => cmd::mavlink::run(c, &cfg),
             Command::Sensors(c) => cmd::sensors::run(c, &cfg),

@@ -239,6 +239,12 @@ fn write_inputs(dir: &Path) -> Vec<(&'static str, Vec<u8>)> {
             b"[mavlink]\nautopilot_component_id = 0\n".to_vec(),
         ),
         ("horizon.toml", b"[nmpc]\nhorizon_s = 3.0\n".to_vec()),
+        (
+            "huge.json",
+            include_str!("../docs/examples/nmpc_follow.json")
+                .replace("\"x\": 2.6", "\"x\": 1e39")
+                .into_bytes(),
+        ),
     ];
     for (name, bytes) in &files {
         std::fs::write(dir.join(name), bytes).unwrap();
@@ -251,6 +257,13 @@ fn write_inputs(dir: &Path) -> Vec<(&'static str, Vec<u8>)> {
 
 fn cases() -> Vec<Case> {
     vec![
+        // 20: a number no 32-bit float holds is named by its path, not "pose x".
+        case(
+            "nmpc, 1e39",
+            &["nmpc", "--problem", "huge.json"],
+            1,
+            "observation.both.x = 1e39 is out of range",
+        ),
         // 1: lengths that would allocate terabytes.
         case(
             "replay, chunk length 2^40",
