@@ -49,9 +49,10 @@ use subtrack_perception::fusion::{
     Command, CycleOutput, FusionNode, FusionParams, Input, default_rig,
 };
 use subtrack_perception::lidar::cloud::{OUSTER_POINT_STEP, ouster_fields};
+use subtrack_perception::replay::writer::FrameTree;
 use subtrack_perception::replay::{McapLogWriter, WriteError};
 use subtrack_perception::ros::{
-    EventPacket, Header, Odometry as OdomMsg, PointCloud2, Pose as RosPose, schemas,
+    EventPacket, Header, Odometry as OdomMsg, PointCloud2, Pose as RosPose, StdString, schemas,
 };
 use thiserror::Error;
 
@@ -61,11 +62,13 @@ pub const TOPIC_POINTS: &str = "/ouster/points";
 pub const TOPIC_EVENTS: &str = "/event_camera/events";
 /// Topic of the robot's odometry.
 pub const TOPIC_ODOM: &str = "/odom";
-/// Topic of each fusion cycle's result as the simulator saw it (JSON).
+/// Topic of each fusion cycle's result as the simulator saw it (a JSON object in a
+/// `std_msgs/msg/String`, so the log stays a ROS 2 bag of standard messages).
 pub const TOPIC_CYCLE: &str = "/subtrack/sim/cycle";
-/// Topic of the simulation's ground truth (JSON), for scoring replays.
+/// Topic of the simulation's ground truth (JSON in a `std_msgs/msg/String`), for scoring replays.
 pub const TOPIC_TRUTH: &str = "/subtrack/sim/truth";
-/// Topic of the MAVLink link's events (JSON: refusals, acks, failsafes, heartbeat loss).
+/// Topic of the MAVLink link's events (JSON in a `std_msgs/msg/String`: refusals, acks,
+/// failsafes, heartbeat loss).
 pub const TOPIC_LINK_EVENTS: &str = "/subtrack/link/events";
 
 /// Why a run failed to complete.
@@ -759,6 +762,17 @@ fn run_with(
             Some(McapLogWriter::new(w, "ros2")?)
         }
     };
+    // The one frame tree of every output: its static part once, at the start.
+    let tree = FrameTree::new("odom", "base_link", rig);
+    if let Some(w) = writer.as_mut() {
+        let tf = FrameTree::ros(&tree.statics(), EPOCH_US * 1000);
+        w.write_cdr(
+            "/tf_static",
+            schemas::TF_MESSAGE,
+            EPOCH_US * 1000,
+            &tf.encode(),
+        )?;
+    }
 
     let duration_us = (scn.duration_s() * 1e6).round() as u64;
     let n_ticks = duration_us.div_ceil(TICK_US);
@@ -842,12 +856,14 @@ fn run_with(
             if let Some(w) = writer.as_mut() {
                 let msg = serde_json::json!({ "t_us": t_us, "event": e.to_string() });
                 stages.time("log", || {
-                    w.write_json(
+                    w.write_cdr(
                         TOPIC_LINK_EVENTS,
-                        "subtrack.LinkEvent",
-                        LINK_EVENT_SCHEMA,
+                        schemas::STRING,
                         (t_us + EPOCH_US) * 1000,
-                        &msg,
+                        &StdString {
+                            data: msg.to_string(),
+                        }
+                        .encode(),
                     )
                 })?;
             }
@@ -1073,7 +1089,18 @@ fn run_with(
                         Msg::Events(b) => {
                             w.write_cdr(TOPIC_EVENTS, schemas::EVENT_PACKET, log_ns, b)
                         }
-                        Msg::Odom(b) => w.write_cdr(TOPIC_ODOM, schemas::ODOMETRY, log_ns, b),
+                        Msg::Odom(b) => {
+                            w.write_cdr(TOPIC_ODOM, schemas::ODOMETRY, log_ns, b)?;
+                            // The same pose as the tree's moving part, `odom → base_link`.
+                            let o = OdomMsg::decode(b)
+                                .map_err(|e| WriteError::Encode(e.to_string()))?;
+                            let (p, yaw) = (o.pose.position, o.pose.yaw());
+                            let tf = FrameTree::ros(
+                                &[tree.odometry(p[0], p[1], yaw)],
+                                o.header.stamp.as_nanos(),
+                            );
+                            w.write_cdr("/tf", schemas::TF_MESSAGE, log_ns, &tf.encode())
+                        }
                     }
                 })?;
             }
@@ -1121,12 +1148,14 @@ fn run_with(
                     "status": c.control.status,
                 });
                 stages.time("log", || {
-                    w.write_json(
+                    w.write_cdr(
                         TOPIC_CYCLE,
-                        "subtrack.SimCycle",
-                        CYCLE_SCHEMA,
+                        schemas::STRING,
                         (t_next + EPOCH_US) * 1000,
-                        &msg,
+                        &StdString {
+                            data: msg.to_string(),
+                        }
+                        .encode(),
                     )
                 })?;
             }
@@ -1155,12 +1184,14 @@ fn run_with(
                 "bands_centroid": [bc.x, bc.y, bz],
             });
             stages.time("log", || {
-                w.write_json(
+                w.write_cdr(
                     TOPIC_TRUTH,
-                    "subtrack.SimTruth",
-                    TRUTH_SCHEMA,
+                    schemas::STRING,
                     (t_next + EPOCH_US) * 1000,
-                    &msg,
+                    &StdString {
+                        data: msg.to_string(),
+                    }
+                    .encode(),
                 )
             })?;
         }
@@ -1234,11 +1265,6 @@ fn run_with(
         link_events: link_log,
     })
 }
-
-const LINK_EVENT_SCHEMA: &str =
-    r#"{"type":"object","properties":{"t_us":{"type":"integer"},"event":{"type":"string"}}}"#;
-const CYCLE_SCHEMA: &str = r#"{"type":"object","properties":{"t_us":{"type":"integer"},"case":{"type":"string"},"target":{"type":["array","null"],"items":{"type":"number"}},"fused":{"type":"boolean"},"v":{"type":"number"},"omega":{"type":"number"},"status":{"type":"string"}}}"#;
-const TRUTH_SCHEMA: &str = r#"{"type":"object","properties":{"t_us":{"type":"integer"},"robot":{"type":"array","items":{"type":"number"}},"person":{"type":"array","items":{"type":"number"}},"bands_centroid":{"type":"array","items":{"type":"number"}}}}"#;
 
 /// Scores one fusion cycle against the truth at its time.
 fn score(

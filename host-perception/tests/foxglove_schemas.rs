@@ -99,8 +99,12 @@ fn every_foxglove_message_of_a_replay_is_valid() {
     for s in &sums {
         assert!(s["errors"].as_array().unwrap().is_empty(), "{s}");
         let by = &s["by_schema"];
+        assert_eq!(
+            by["foxglove.FrameTransforms"].as_u64().unwrap_or(0),
+            21,
+            "{s}"
+        );
         for schema in [
-            "foxglove.FrameTransform",
             "foxglove.ImageAnnotations",
             "foxglove.SceneUpdate",
             "foxglove.PoseInFrame",

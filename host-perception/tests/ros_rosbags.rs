@@ -318,7 +318,8 @@ fn replay_runs_on_a_bag_written_by_rosbags() {
             .unwrap();
     assert_eq!(sum["json_ok"], true);
     let expect = [
-        ("/tf", "foxglove.FrameTransform"),
+        ("/tf", "foxglove.FrameTransforms"),
+        ("/tf_static", "foxglove.FrameTransforms"),
         ("/subtrack/event_clusters", "foxglove.ImageAnnotations"),
         ("/subtrack/event_rays", "foxglove.SceneUpdate"),
         ("/subtrack/lidar_clusters", "foxglove.SceneUpdate"),
@@ -334,7 +335,8 @@ fn replay_runs_on_a_bag_written_by_rosbags() {
         assert_eq!(topics[t]["schema"], schema, "{t}");
         assert_eq!(topics[t]["schema_encoding"], enc.0, "{t}");
         assert_eq!(topics[t]["message_encoding"], enc.1, "{t}");
-        assert!(topics[t]["count"].as_u64().unwrap() >= 12, "{t}");
+        let least = if t == "/tf_static" { 1 } else { 12 };
+        assert!(topics[t]["count"].as_u64().unwrap() >= least, "{t}");
     }
     let _ = std::fs::remove_dir_all(&d);
 }

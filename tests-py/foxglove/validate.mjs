@@ -109,7 +109,7 @@ function checkProtobufSchema(schema) {
 }
 
 function validateFile(path) {
-  const summary = { file: path, messages: 0, by_schema: {}, encodings: {}, profile: null, errors: [] };
+  const summary = { file: path, messages: 0, by_schema: {}, encodings: {}, profile: null, errors: [], tf_edges: {}, frames: {} };
   const fail = (msg) => {
     if (summary.errors.length < MAX_ERRORS) summary.errors.push(msg);
     summary.failed = (summary.failed ?? 0) + 1;
@@ -153,14 +153,26 @@ function validateFile(path) {
       const s = ch && schemas.get(ch.schemaId);
       const name = s ? s.name : "(none)";
       summary.by_schema[name] = (summary.by_schema[name] ?? 0) + 1;
-      checkMessage(ch, s, rec, fail, protoTypes);
+      checkMessage(summary, ch, s, rec, fail, protoTypes);
     }
   }
   if (!reader.done()) fail("the file ends inside a record");
   return summary;
 }
 
-function checkMessage(ch, s, rec, fail, protoTypes) {
+// The parent>child edges of FrameTransform(s) topics and the frames others use.
+function recordFrames(summary, topic, name, obj) {
+  const add = (key, v) => {
+    const a = (summary[key][topic] ??= []);
+    if (!a.includes(v)) a.push(v);
+  };
+  const tfs = name === "foxglove.FrameTransforms" ? obj.transforms : name === "foxglove.FrameTransform" ? [obj] : [];
+  for (const t of tfs) add("tf_edges", `${t.parent_frame_id}>${t.child_frame_id}`);
+  if (typeof obj.frame_id === "string") add("frames", obj.frame_id);
+  for (const e of obj.entities ?? []) add("frames", e.frame_id);
+}
+
+function checkMessage(summary, ch, s, rec, fail, protoTypes) {
   const where = () => `${ch.topic} #${rec.sequence} at ${rec.logTime}`;
   let obj;
   if (ch.messageEncoding === "protobuf") {
@@ -174,6 +186,7 @@ function checkMessage(ch, s, rec, fail, protoTypes) {
       return;
     }
     obj = toFoxgloveJson(obj);
+    recordFrames(summary, ch.topic, s.name, obj);
   } else if (ch.messageEncoding === "json") {
     try {
       obj = JSON.parse(new TextDecoder().decode(rec.data));

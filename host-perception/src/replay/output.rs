@@ -2,23 +2,24 @@
 
 use super::foxglove::{
     COMMAND_SCHEMA, COMMAND_SCHEMA_NAME, CommandMsg, JsonTime, color, duration, pose, time, vec3,
-    yaw_quaternion,
 };
+use super::writer::{FrameTree, Transform};
 use super::{McapLogWriter, ReplayConfig, Summary, WriteError};
 use crate::fusion::CycleOutput;
 use foxglove::schemas::{
-    ArrowPrimitive, CircleAnnotation, Color, CubePrimitive, FrameTransform, ImageAnnotations,
-    KeyValuePair, Point2, PoseInFrame, PosesInFrame, SceneEntity, SceneUpdate, SpherePrimitive,
-    TextAnnotation, TextPrimitive, Timestamp, Vector3,
+    ArrowPrimitive, CircleAnnotation, Color, CubePrimitive, FrameTransform, FrameTransforms,
+    ImageAnnotations, KeyValuePair, Point2, PoseInFrame, PosesInFrame, Quaternion, SceneEntity,
+    SceneUpdate, SpherePrimitive, TextAnnotation, TextPrimitive, Timestamp,
 };
 use std::io::{Seek, Write};
-use subtrack_core::Point3;
 use subtrack_core::frames::SensorRig;
 use subtrack_core::frames::robot_to_world;
 use subtrack_core::reference::Case;
 
-/// Output topic: robot pose and sensor mountings.
+/// Output topic: the robot's pose in the world (`odom → base_link`), every cycle.
 pub const TOPIC_TF: &str = "/tf";
+/// Output topic: the sensor mountings (the static part of the frame tree), once.
+pub const TOPIC_TF_STATIC: &str = "/tf_static";
 /// Output topic: event clusters on the image.
 pub const TOPIC_EVENT_CLUSTERS: &str = "/subtrack/event_clusters";
 /// Output topic: event-cluster bearings as rays in the world.
@@ -42,14 +43,9 @@ const CLEAR: Color = color(0.0, 0.0, 0.0, 0.0);
 
 pub(crate) struct OutputWriter {
     world: String,
-    robot: String,
-    lidar: String,
-    camera: String,
     rig: SensorRig,
-}
-
-fn v3(p: Point3) -> Vector3 {
-    vec3(f64::from(p.x), f64::from(p.y), f64::from(p.z))
+    tree: FrameTree,
+    statics_written: bool,
 }
 
 /// An empty scene entity in `frame_id`, replaced by the next one with the same `id`.
@@ -67,10 +63,9 @@ impl OutputWriter {
     pub(crate) fn new(config: &ReplayConfig) -> Self {
         Self {
             world: config.world_frame.clone(),
-            robot: config.robot_frame.clone(),
-            lidar: "os_lidar".into(),
-            camera: "event_camera".into(),
             rig: config.fusion.rig,
+            tree: FrameTree::new(&config.world_frame, &config.robot_frame, config.fusion.rig),
+            statics_written: false,
         }
     }
 
@@ -95,45 +90,42 @@ impl OutputWriter {
         self.plan(w, c)
     }
 
-    /// Frames: world → robot (odometry), robot → LiDAR, LiDAR → camera.
+    /// Frames: the static tree once on `/tf_static`, then the robot's pose in the world
+    /// (odometry) on `/tf` every cycle.
     fn transforms<W: Write + Seek>(
-        &self,
+        &mut self,
         w: &mut McapLogWriter<W>,
         c: &CycleOutput,
     ) -> Result<(), WriteError> {
         let (t_ns, ts) = (c.t_us * 1_000, time(c.t_us));
-        let m = self.rig;
-        let tfs = [
-            (
-                &self.world,
-                &self.robot,
-                vec3(f64::from(c.pose.x), f64::from(c.pose.y), 0.0),
-                f64::from(c.pose.yaw),
-            ),
-            (
-                &self.robot,
-                &self.lidar,
-                v3(m.lidar.translation),
-                f64::from(m.lidar.yaw),
-            ),
-            (
-                &self.lidar,
-                &self.camera,
-                v3(m.camera.translation),
-                f64::from(m.camera.yaw),
-            ),
-        ];
-        for (parent, child, t, yaw) in tfs {
-            let tf = FrameTransform {
-                timestamp: Some(ts),
-                parent_frame_id: parent.clone(),
-                child_frame_id: child.clone(),
-                translation: Some(t),
-                rotation: Some(yaw_quaternion(yaw)),
+        let fox = |t: &Transform| FrameTransform {
+            timestamp: Some(ts),
+            parent_frame_id: t.parent.clone(),
+            child_frame_id: t.child.clone(),
+            translation: Some(vec3(t.translation[0], t.translation[1], t.translation[2])),
+            rotation: Some(Quaternion {
+                x: t.rotation[0],
+                y: t.rotation[1],
+                z: t.rotation[2],
+                w: t.rotation[3],
+            }),
+        };
+        if !self.statics_written {
+            let s = FrameTransforms {
+                transforms: self.tree.statics().iter().map(fox).collect(),
             };
-            w.write_foxglove(TOPIC_TF, t_ns, &tf)?;
+            w.write_foxglove(TOPIC_TF_STATIC, t_ns, &s)?;
+            self.statics_written = true;
         }
-        Ok(())
+        let odom = self.tree.odometry(
+            f64::from(c.pose.x),
+            f64::from(c.pose.y),
+            f64::from(c.pose.yaw),
+        );
+        let tf = FrameTransforms {
+            transforms: vec![fox(&odom)],
+        };
+        w.write_foxglove(TOPIC_TF, t_ns, &tf)
     }
 
     /// Event clusters on the image, and as rays from the camera in the world.

@@ -264,3 +264,199 @@ impl<W: Write + Seek> McapLogWriter<W> {
         Ok(w)
     }
 }
+
+/// The frame names every output uses (sim, replay and run alike).
+pub mod frame {
+    /// The world frame (odometry origin).
+    pub const ODOM: &str = "odom";
+    /// The robot body.
+    pub const BASE_LINK: &str = "base_link";
+    /// The Ouster's housing frame, which its point clouds are stamped with.
+    pub const OS_SENSOR: &str = "os_sensor";
+    /// The Ouster's lidar frame (connector forward: 180° about z from `os_sensor`).
+    pub const OS_LIDAR: &str = "os_lidar";
+    /// The event camera's optical frame (z along the optical axis, x right, y down, as
+    /// ROS camera frames and Foxglove's image panels expect).
+    pub const CAMERA: &str = "camera";
+}
+
+/// Height of `os_lidar` above `os_sensor` on an OS0 (its `lidar_to_sensor_transform`,
+/// 36.18 mm; another OS0 revision reports 38.195 mm).
+pub const OS0_LIDAR_Z_M: f64 = 0.036_18;
+
+/// One transform of the frame tree: `child` in `parent`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Transform {
+    /// Parent frame.
+    pub parent: String,
+    /// Child frame.
+    pub child: String,
+    /// Child origin in the parent, metres.
+    pub translation: [f64; 3],
+    /// Child axes in the parent, quaternion x, y, z, w.
+    pub rotation: [f64; 4],
+}
+
+fn quat_mul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
+    let [ax, ay, az, aw] = a;
+    let [bx, by, bz, bw] = b;
+    [
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    ]
+}
+
+fn yaw_q(yaw: f64) -> [f64; 4] {
+    let (s, c) = (yaw * 0.5).sin_cos();
+    [0.0, 0.0, s, c]
+}
+
+/// The one frame tree of every output: `odom → base_link → os_sensor → os_lidar` and
+/// `base_link → camera`, the static part from the sensor rig.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrameTree {
+    /// World frame name (`odom` unless configured).
+    pub world: String,
+    /// Robot frame name (`base_link` unless configured).
+    pub robot: String,
+    /// The mountings.
+    pub rig: subtrack_core::frames::SensorRig,
+}
+
+impl FrameTree {
+    /// The tree of `rig` with the given world and robot frame names.
+    pub fn new(world: &str, robot: &str, rig: subtrack_core::frames::SensorRig) -> Self {
+        Self {
+            world: world.to_owned(),
+            robot: robot.to_owned(),
+            rig,
+        }
+    }
+
+    /// The static transforms (for `/tf_static`): the rig's LiDAR mount is
+    /// `base_link → os_sensor` (the clouds' frame), the Ouster's own `os_sensor →
+    /// os_lidar`, and the camera's optical frame in `base_link`.
+    pub fn statics(&self) -> Vec<Transform> {
+        let l = self.rig.lidar;
+        let cam = self.rig.camera_origin_in_robot();
+        // Optical axes (z forward, x right, y down) in a body frame (x forward, z up).
+        let optical = [-0.5, 0.5, -0.5, 0.5];
+        let cam_yaw = f64::from(l.yaw) + f64::from(self.rig.camera.yaw);
+        let t = |parent: &str, child: &str, translation, rotation| Transform {
+            parent: parent.to_owned(),
+            child: child.to_owned(),
+            translation,
+            rotation,
+        };
+        vec![
+            t(
+                &self.robot,
+                frame::OS_SENSOR,
+                [
+                    f64::from(l.translation.x),
+                    f64::from(l.translation.y),
+                    f64::from(l.translation.z),
+                ],
+                yaw_q(f64::from(l.yaw)),
+            ),
+            t(
+                frame::OS_SENSOR,
+                frame::OS_LIDAR,
+                [0.0, 0.0, OS0_LIDAR_Z_M],
+                yaw_q(std::f64::consts::PI),
+            ),
+            t(
+                &self.robot,
+                frame::CAMERA,
+                [f64::from(cam.x), f64::from(cam.y), f64::from(cam.z)],
+                quat_mul(yaw_q(cam_yaw), optical),
+            ),
+        ]
+    }
+
+    /// The moving transform (for `/tf`): the robot's planar pose in the world.
+    pub fn odometry(&self, x: f64, y: f64, yaw: f64) -> Transform {
+        Transform {
+            parent: self.world.clone(),
+            child: self.robot.clone(),
+            translation: [x, y, 0.0],
+            rotation: yaw_q(yaw),
+        }
+    }
+
+    /// `transforms` as a ROS 2 `tf2_msgs/msg/TFMessage` stamped `t_ns`.
+    pub fn ros(transforms: &[Transform], t_ns: u64) -> crate::ros::TfMessage {
+        crate::ros::TfMessage {
+            transforms: transforms
+                .iter()
+                .map(|t| crate::ros::TransformStamped {
+                    header: crate::ros::Header::new(t_ns, &t.parent),
+                    child_frame_id: t.child.clone(),
+                    translation: t.translation,
+                    rotation: t.rotation,
+                })
+                .collect(),
+        }
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    /// Rotates `v` by `q`.
+    fn rotate(q: [f64; 4], v: [f64; 3]) -> [f64; 3] {
+        let p = quat_mul(
+            quat_mul(q, [v[0], v[1], v[2], 0.0]),
+            [-q[0], -q[1], -q[2], q[3]],
+        );
+        [p[0], p[1], p[2]]
+    }
+
+    #[test]
+    fn the_camera_frame_looks_along_the_robot_axis() {
+        let tree = FrameTree::new("odom", "base_link", subtrack_core::frames::PAPER_RIG);
+        let s = tree.statics();
+        let names: Vec<_> = s
+            .iter()
+            .map(|t| (t.parent.as_str(), t.child.as_str()))
+            .collect();
+        assert_eq!(
+            names,
+            [
+                ("base_link", "os_sensor"),
+                ("os_sensor", "os_lidar"),
+                ("base_link", "camera")
+            ]
+        );
+        let cam = &s[2];
+        let close = |a: [f64; 3], b: [f64; 3]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-12);
+        // Optical z is the robot's forward x, optical x its right (-y), optical y down.
+        assert!(close(
+            rotate(cam.rotation, [0.0, 0.0, 1.0]),
+            [1.0, 0.0, 0.0]
+        ));
+        assert!(close(
+            rotate(cam.rotation, [1.0, 0.0, 0.0]),
+            [0.0, -1.0, 0.0]
+        ));
+        assert!(close(
+            rotate(cam.rotation, [0.0, 1.0, 0.0]),
+            [0.0, 0.0, -1.0]
+        ));
+        // The camera is 8 cm under the LiDAR, which is 0.55 m up.
+        assert!(
+            (cam.translation[2] - 0.47).abs() < 1e-6,
+            "{:?}",
+            cam.translation
+        );
+        // os_lidar's x is os_sensor's -x.
+        assert!(close(
+            rotate(s[1].rotation, [1.0, 0.0, 0.0]),
+            [-1.0, 0.0, 0.0]
+        ));
+    }
+}

@@ -9,7 +9,10 @@ pub mod msgs;
 pub mod schemas;
 
 pub use cdr::{CdrError, CdrReader, CdrWriter};
-pub use msgs::{EventPacket, Header, Odometry, PointCloud2, PointField, Pose, PoseStamped, Time};
+pub use msgs::{
+    EventPacket, Header, Odometry, Path, PointCloud2, PointField, Pose, PoseStamped, StdString,
+    TfMessage, Time, TransformStamped, Twist,
+};
 
 /// One-call CDR encoders for the messages a simulator or a fixture writes.
 pub mod encode {

@@ -401,6 +401,106 @@ impl PoseStamped {
     }
 }
 
+/// `geometry_msgs/msg/TransformStamped`: where `child_frame_id` sits in `header.frame_id`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TransformStamped {
+    /// Stamp and parent frame.
+    pub header: Header,
+    /// The child frame.
+    pub child_frame_id: String,
+    /// Translation of the child's origin in the parent, metres.
+    pub translation: [f64; 3],
+    /// Rotation of the child's axes in the parent, quaternion x, y, z, w.
+    pub rotation: [f64; 4],
+}
+
+impl TransformStamped {
+    fn write(&self, w: &mut CdrWriter) {
+        self.header.write(w);
+        w.string(&self.child_frame_id);
+        w.f64_array(&self.translation);
+        w.f64_array(&self.rotation);
+    }
+}
+
+/// `tf2_msgs/msg/TFMessage`: the transforms of `/tf` and `/tf_static`.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct TfMessage {
+    /// The transforms.
+    pub transforms: Vec<TransformStamped>,
+}
+
+impl TfMessage {
+    /// Encodes as a little-endian CDR message.
+    pub fn encode(&self) -> Vec<u8> {
+        let mut w = CdrWriter::new();
+        w.sequence_len(self.transforms.len());
+        for t in &self.transforms {
+            t.write(&mut w);
+        }
+        w.finish()
+    }
+}
+
+/// `nav_msgs/msg/Path`: a sequence of stamped poses (the controller's plan).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Path {
+    /// Stamp and frame of the path.
+    pub header: Header,
+    /// The poses.
+    pub poses: Vec<PoseStamped>,
+}
+
+impl Path {
+    /// Encodes as a little-endian CDR message.
+    pub fn encode(&self) -> Vec<u8> {
+        let mut w = CdrWriter::new();
+        self.header.write(&mut w);
+        w.sequence_len(self.poses.len());
+        for p in &self.poses {
+            p.header.write(&mut w);
+            p.pose.write(&mut w);
+        }
+        w.finish()
+    }
+}
+
+/// `std_msgs/msg/String`: one text (the simulator's JSON records and link events, so
+/// a bag carries them in a standard type every ROS 2 tool can play).
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct StdString {
+    /// The text.
+    pub data: String,
+}
+
+impl StdString {
+    /// Encodes as a little-endian CDR message.
+    pub fn encode(&self) -> Vec<u8> {
+        let mut w = CdrWriter::new();
+        w.string(&self.data);
+        w.finish()
+    }
+}
+
+/// `geometry_msgs/msg/Twist`: linear and angular velocity (the commanded v, ω).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Twist {
+    /// Linear velocity x, y, z, m/s.
+    pub linear: [f64; 3],
+    /// Angular velocity x, y, z, rad/s.
+    pub angular: [f64; 3],
+}
+
+impl Twist {
+    /// Encodes as a little-endian CDR message.
+    pub fn encode(&self) -> Vec<u8> {
+        let mut w = CdrWriter::new();
+        w.f64_array(&self.linear);
+        w.f64_array(&self.angular);
+        w.finish()
+    }
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {

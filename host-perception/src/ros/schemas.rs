@@ -33,6 +33,21 @@ pub const ODOMETRY: &str = "nav_msgs/msg/Odometry";
 /// Schema name of `geometry_msgs/msg/PoseStamped`.
 pub const POSE_STAMPED: &str = "geometry_msgs/msg/PoseStamped";
 
+/// Schema name of `tf2_msgs/msg/TFMessage` (`/tf`, `/tf_static`).
+pub const TF_MESSAGE: &str = "tf2_msgs/msg/TFMessage";
+/// Schema name of `nav_msgs/msg/Path`.
+pub const PATH: &str = "nav_msgs/msg/Path";
+/// Schema name of `std_msgs/msg/String`.
+pub const STRING: &str = "std_msgs/msg/String";
+/// Schema name of `geometry_msgs/msg/Twist`.
+pub const TWIST: &str = "geometry_msgs/msg/Twist";
+
+const VECTOR3: &str = dep!("geometry_msgs/Vector3", "float64 x\nfloat64 y\nfloat64 z\n");
+const QUATERNION: &str = dep!(
+    "geometry_msgs/Quaternion",
+    "float64 x\nfloat64 y\nfloat64 z\nfloat64 w\n"
+);
+
 /// The `ros2msg` definition of a schema this crate writes, `None` for others.
 pub fn definition(schema: &str) -> Option<String> {
     let pose = [
@@ -98,9 +113,42 @@ pub fn definition(schema: &str) -> Option<String> {
             &pose,
         ]
         .concat(),
+        TF_MESSAGE => [
+            "geometry_msgs/TransformStamped[] transforms\n",
+            dep!(
+                "geometry_msgs/TransformStamped",
+                "std_msgs/Header header\nstring child_frame_id\ngeometry_msgs/Transform transform\n"
+            ),
+            HEADER,
+            TIME,
+            dep!(
+                "geometry_msgs/Transform",
+                "geometry_msgs/Vector3 translation\ngeometry_msgs/Quaternion rotation\n"
+            ),
+            VECTOR3,
+            QUATERNION,
+        ]
+        .concat(),
+        PATH => [
+            "std_msgs/Header header\ngeometry_msgs/PoseStamped[] poses\n",
+            HEADER,
+            TIME,
+            dep!(
+                "geometry_msgs/PoseStamped",
+                "std_msgs/Header header\ngeometry_msgs/Pose pose\n"
+            ),
+            &pose,
+        ]
+        .concat(),
+        STRING => "string data\n".to_owned(),
+        TWIST => [
+            "geometry_msgs/Vector3 linear\ngeometry_msgs/Vector3 angular\n",
+            VECTOR3,
+        ]
+        .concat(),
         _ => return None,
     };
-    debug_assert!(text.contains(SEP));
+    debug_assert!(schema == STRING || text.contains(SEP));
     Some(text)
 }
 
@@ -110,7 +158,14 @@ mod tests {
 
     #[test]
     fn every_schema_has_its_dependencies() {
-        for s in [POINT_CLOUD2, EVENT_PACKET, ODOMETRY, POSE_STAMPED] {
+        for s in [
+            POINT_CLOUD2,
+            EVENT_PACKET,
+            ODOMETRY,
+            POSE_STAMPED,
+            TF_MESSAGE,
+            PATH,
+        ] {
             let d = definition(s).unwrap_or_default();
             assert!(d.contains("MSG: std_msgs/Header"), "{s}");
             assert!(d.contains("MSG: builtin_interfaces/Time"), "{s}");

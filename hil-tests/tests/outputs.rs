@@ -1,0 +1,179 @@
+//! Every file the demo, a simulation and a replay write, checked by readers nobody here
+//! wrote: `tests-py/ros/bag_check.py` (rosbag2's reader preconditions with the `mcap`
+//! reader; every cdr message decoded and re-serialised byte for byte by rosbags' Humble
+//! and Jazzy type stores) on each ROS 2 bag, and `tests-py/foxglove/validate.mjs`
+//! (official @foxglove/schemas, ajv) on each Foxglove file. Both carry one frame tree:
+//! `odom → base_link → os_sensor → os_lidar`, `base_link → camera`.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic, missing_docs)]
+
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use subtrack_core::nmpc::NmpcParams;
+use subtrack_hil::{harness, scenario};
+use subtrack_perception::replay::{ReplayConfig, replay_file};
+
+fn workspace() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("subtrack-out-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn lines(out: std::process::Output, what: &str) -> Vec<Value> {
+    let stdout = String::from_utf8(out.stdout).unwrap();
+    assert!(
+        out.status.success(),
+        "{what}: {stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    stdout
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+fn bag_check(files: &[&Path]) -> Vec<Value> {
+    let out = Command::new(subtrack_testkit::python())
+        .arg(workspace().join("tests-py/ros/bag_check.py"))
+        .args(files)
+        .output()
+        .unwrap();
+    lines(out, "bag_check.py")
+}
+
+fn foxglove_check(files: &[&Path]) -> Vec<Value> {
+    let dir = workspace().join("tests-py/foxglove");
+    let lock = std::fs::File::create(dir.join(".install.lock")).unwrap();
+    lock.lock().unwrap();
+    if !dir.join("node_modules/.package-lock.json").exists() {
+        let out = Command::new("npm")
+            .args(["ci", "--no-audit", "--no-fund"])
+            .current_dir(&dir)
+            .output()
+            .expect("npm (Node.js) is needed for the Foxglove schema validator");
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    drop(lock);
+    let out = Command::new("node")
+        .arg(dir.join("validate.mjs"))
+        .args(files)
+        .output()
+        .expect("node");
+    lines(out, "validate.mjs")
+}
+
+fn strings(v: &Value) -> Vec<String> {
+    let mut s: Vec<String> = v
+        .as_array()
+        .map(|a| a.iter().map(|x| x.as_str().unwrap().to_owned()).collect())
+        .unwrap_or_default();
+    s.sort();
+    s
+}
+
+const STATIC_EDGES: [&str; 3] = [
+    "base_link>camera",
+    "base_link>os_sensor",
+    "os_sensor>os_lidar",
+];
+
+/// The bag's rules, its topics and its frames.
+fn assert_bag(b: &Value) {
+    assert_eq!(b["bag"], true, "{b}");
+    assert!(b["errors"].as_array().unwrap().is_empty(), "{b}");
+    for t in [
+        "/tf",
+        "/tf_static",
+        "/ouster/points",
+        "/event_camera/events",
+        "/odom",
+    ] {
+        assert!(
+            b["topics"][t]["count"].as_u64().unwrap_or(0) >= 1,
+            "{t}: {b}"
+        );
+    }
+    assert_eq!(strings(&b["tf_edges"]["/tf_static"]), STATIC_EDGES, "{b}");
+    assert_eq!(strings(&b["tf_edges"]["/tf"]), ["odom>base_link"], "{b}");
+    assert_eq!(
+        strings(&b["frames"]["/ouster/points"]),
+        ["os_sensor"],
+        "{b}"
+    );
+    assert_eq!(
+        strings(&b["frames"]["/event_camera/events"]),
+        ["camera"],
+        "{b}"
+    );
+    assert_eq!(strings(&b["frames"]["/odom"]), ["odom"], "{b}");
+}
+
+#[test]
+fn demo_and_its_replays_are_valid_for_their_readers() {
+    let d = scratch("demo");
+    let scn = scenario::by_name("demo").unwrap();
+    harness::run_to_dir(&scn, 1, &d).unwrap();
+    let run = d.join("run.mcap");
+    let mut replays = Vec::new();
+    for copy_inputs in [false, true] {
+        let out = d.join(format!("replay-{copy_inputs}.mcap"));
+        let cfg = ReplayConfig {
+            progress: false,
+            copy_inputs,
+            ..Default::default()
+        };
+        let s = replay_file(&run, &out, &cfg, NmpcParams::default()).unwrap();
+        assert!(s.is_clean(), "{s}");
+        replays.push(out);
+    }
+    let bags = bag_check(&[&run, &replays[0], &replays[1]]);
+    assert_bag(&bags[0]);
+    // The replay outputs are Foxglove files, and say so: not the ros2 profile.
+    for b in &bags[1..] {
+        assert_eq!(b["bag"], false, "{b}");
+    }
+    let fox = foxglove_check(&[&run, &replays[0], &replays[1]]);
+    // The bag holds cdr only; the validator read every message of it.
+    assert_eq!(
+        fox[0]["encodings"]
+            .as_object()
+            .unwrap()
+            .keys()
+            .collect::<Vec<_>>(),
+        ["cdr"]
+    );
+    for f in &fox {
+        assert!(f["errors"].as_array().unwrap().is_empty(), "{f}");
+    }
+    for f in &fox[1..] {
+        assert_eq!(strings(&f["tf_edges"]["/tf_static"]), STATIC_EDGES, "{f}");
+        assert_eq!(strings(&f["tf_edges"]["/tf"]), ["odom>base_link"], "{f}");
+        assert!(
+            f["by_schema"]["foxglove.SceneUpdate"].as_u64().unwrap() > 100,
+            "{f}"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn a_simulation_log_is_a_ros2_bag() {
+    let d = scratch("sim");
+    let scn = scenario::smoke();
+    harness::run_to_dir(&scn, 7, &d).unwrap();
+    let bags = bag_check(&[&d.join("run.mcap")]);
+    assert_bag(&bags[0]);
+    for t in ["/subtrack/sim/truth", "/subtrack/sim/cycle"] {
+        assert_eq!(bags[0]["topics"][t]["type"], "std_msgs/msg/String", "{t}");
+    }
+    let _ = std::fs::remove_dir_all(&d);
+}

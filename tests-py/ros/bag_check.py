@@ -1,0 +1,109 @@
+"""Checks MCAP files the way rosbag2's reader and ROS 2 tools would take them, with
+code nobody in subtrack wrote (the `mcap` reader, rosbags' type stores).
+
+For each file: is it a ROS 2 bag (profile `ros2`)? If so, rosbag2's reader
+preconditions: one serialization format for every topic (`cdr`: rosbag2 refuses "Topics
+with different rwm serialization format"), every channel with a schema, schema encoding
+`ros2msg`, a `pkg/msg/Type` name. Then every message is decoded with rosbags' Humble and
+Jazzy type stores and serialised again, and must give the same bytes. Types neither store
+has (event_camera_msgs) are registered from the bag's own definition and reported.
+
+Usage: bag_check.py FILE.mcap...  prints one JSON object per file; exit 1 when a bag
+breaks a rule or a message does not decode.
+"""
+
+import json
+import re
+import sys
+
+from mcap.reader import make_reader
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+TYPE_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*/msg/[A-Za-z][A-Za-z0-9_]*$")
+STORES = {"humble": Stores.ROS2_HUMBLE, "jazzy": Stores.ROS2_JAZZY}
+
+
+def record_frames(out, ts, type_name, topic, data):
+    """Collects the header frames of each topic and the edges of /tf and /tf_static."""
+    try:
+        msg = ts.deserialize_cdr(data, type_name)
+    except Exception:  # noqa: BLE001 - reported by the decode check
+        return
+    if type_name == "tf2_msgs/msg/TFMessage":
+        for t in msg.transforms:
+            e = out["tf_edges"].setdefault(topic, [])
+            edge = f"{t.header.frame_id}>{t.child_frame_id}"
+            if edge not in e:
+                e.append(edge)
+    elif hasattr(msg, "header"):
+        f = out["frames"].setdefault(topic, [])
+        if msg.header.frame_id not in f:
+            f.append(msg.header.frame_id)
+
+
+def check(path):
+    out = {"file": path, "errors": [], "topics": {}, "registered": [], "frames": {}, "tf_edges": {}}
+    stores = {k: get_typestore(v) for k, v in STORES.items()}
+    with open(path, "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        header = reader.get_header()
+        out["profile"] = header.profile
+        out["bag"] = header.profile == "ros2"
+        summary = reader.get_summary()
+        channels = summary.channels.values()
+        formats = sorted({c.message_encoding for c in channels})
+        out["serialization_formats"] = formats
+        if not out["bag"]:
+            return out
+        if formats != ["cdr"]:
+            out["errors"].append(f"serialization formats {formats}, rosbag2 needs one: cdr")
+        for c in channels:
+            s = summary.schemas.get(c.schema_id)
+            if s is None:
+                out["errors"].append(f"{c.topic}: no schema (rosbag2 needs the topic type)")
+                continue
+            if s.encoding != "ros2msg" or not TYPE_NAME.match(s.name):
+                out["errors"].append(f"{c.topic}: schema {s.name!r} encoding {s.encoding!r}")
+            for name, ts in stores.items():
+                if s.name not in ts.fielddefs:
+                    ts.register(get_types_from_msg(s.data.decode(), s.name))
+                    if s.name not in out["registered"]:
+                        out["registered"].append(s.name)
+        f.seek(0)
+        reader = make_reader(f, validate_crcs=True)
+        for schema, channel, message in reader.iter_messages():
+            t = out["topics"].setdefault(
+                channel.topic, {"type": schema.name if schema else None, "count": 0}
+            )
+            t["count"] += 1
+            if schema is None or channel.message_encoding != "cdr":
+                continue
+            record_frames(out, stores["jazzy"], schema.name, channel.topic, message.data)
+            for name, ts in stores.items():
+                try:
+                    msg = ts.deserialize_cdr(message.data, schema.name)
+                    again = ts.serialize_cdr(msg, schema.name)
+                except Exception as e:  # noqa: BLE001 - any failure is the finding
+                    err = f"{channel.topic} #{message.sequence} ({schema.name}, {name}): {e}"
+                    if len(out["errors"]) < 20:
+                        out["errors"].append(err)
+                    continue
+                if bytes(again) != bytes(message.data) and len(out["errors"]) < 20:
+                    out["errors"].append(
+                        f"{channel.topic} #{message.sequence} ({schema.name}, {name}): "
+                        "re-serialised bytes differ"
+                    )
+    return out
+
+
+def main():
+    bad = False
+    for p in sys.argv[1:]:
+        r = check(p)
+        print(json.dumps(r))
+        bad = bad or bool(r["errors"])
+    sys.exit(1 if bad else 0)
+
+
+if __name__ == "__main__":
+    main()
