@@ -2,9 +2,13 @@
 //! the events detector, its windows mapped from the camera's clock onto the log's.
 //!
 //! The camera stamps events with its own microsecond clock; the driver stamps each
-//! packet's header with the ROS time of its first event. The offset between the two is
-//! taken from the first packet that holds an event and kept (a fixed offset: the clocks
-//! do not drift measurably over a log).
+//! packet's header with the host's time, at or after the packet's first event. The
+//! offset between the two clocks is the smallest delay `header − first event` seen over
+//! the last [`ClockMap::SPAN_US`] of camera time (a minimum filter: the driver's delays
+//! only ever add), re-estimated with every packet, so the two clocks may drift apart
+//! (100 ppm is 0.36 s an hour) and the mapping follows. A window that would map before
+//! the host clock's zero is refused with an error. A change of encoding or geometry (a
+//! camera restarted with other settings) starts a new decoder, detector and clock.
 
 use super::EventSource;
 use super::align::EventWindow;
@@ -70,16 +74,95 @@ pub fn keep_best(centroids: &mut Vec<ImageCentroid>, capacity: usize, scan_hz: f
     centroids.truncate(capacity);
 }
 
+/// The camera-to-host clock offset, re-estimated from every packet: the minimum of the
+/// delays `host stamp − camera time` over the last [`ClockMap::SPAN_US`] of camera time.
+#[derive(Debug, Clone, Default)]
+pub struct ClockMap {
+    /// (camera time, delay), delays increasing from front to back (a monotonic queue:
+    /// the front is the window's minimum).
+    samples: std::collections::VecDeque<(u64, i128)>,
+    /// Camera time of the latest sample.
+    last_cam: Option<u64>,
+    /// Times the estimate was started afresh (camera time went back, or the delay
+    /// jumped by more than [`ClockMap::JUMP_US`]).
+    pub resets: u64,
+}
+
+impl ClockMap {
+    /// Camera time over which the smallest delay is taken, µs: long enough to hold
+    /// packets the driver sent without delay, short enough that 100 ppm of drift moves
+    /// the offset by 0.2 ms only.
+    pub const SPAN_US: u64 = 2_000_000;
+    /// A delay this far from the current estimate is a new clock (a camera restarted,
+    /// the host's clock stepped), not jitter, µs.
+    pub const JUMP_US: i128 = 1_000_000;
+
+    /// Adds the delay of a packet whose first event has camera time `cam_us` and whose
+    /// header stamp is `host_us`.
+    pub fn observe(&mut self, cam_us: u64, host_us: TimeUs) {
+        let delay = i128::from(host_us) - i128::from(cam_us);
+        let jumped = self
+            .offset_us()
+            .is_some_and(|o| (delay - o).abs() > Self::JUMP_US);
+        if self.last_cam.is_some_and(|l| cam_us < l) || jumped {
+            self.samples.clear();
+            self.resets += 1;
+        }
+        self.last_cam = Some(cam_us);
+        while self.samples.back().is_some_and(|&(_, d)| d >= delay) {
+            self.samples.pop_back();
+        }
+        self.samples.push_back((cam_us, delay));
+        while self
+            .samples
+            .front()
+            .is_some_and(|&(t, _)| t + Self::SPAN_US < cam_us)
+        {
+            self.samples.pop_front();
+        }
+    }
+
+    /// The current offset `host − camera`, µs, once a packet with an event was seen.
+    pub fn offset_us(&self) -> Option<i128> {
+        self.samples.front().map(|&(_, d)| d)
+    }
+
+    /// Camera time `cam_us` on the host's clock; an error when it would fall before the
+    /// host clock's zero or past its range (the offset is then wrong, not the time).
+    pub fn map(&self, cam_us: u64) -> Result<TimeUs, String> {
+        let off = self.offset_us().unwrap_or(0);
+        let t = i128::from(cam_us) + off;
+        u64::try_from(t).map_err(|_| {
+            format!(
+                "camera time {cam_us} us maps to {t} us on the host clock (offset {off} us): \
+                 the packets' header stamps are inconsistent with their events"
+            )
+        })
+    }
+
+    /// Forgets everything (a new camera stream).
+    pub fn restart(&mut self) {
+        self.samples.clear();
+        self.last_cam = None;
+    }
+}
+
+type Pending = Vec<(u64, u64, Vec<ImageCentroid>)>;
+
 /// Decoder and detector, made when the first packet tells the encoding and geometry.
 pub struct PacketDetector {
     params: EventParams,
     state: Option<(AnyDecoder, Detector, String, u32, u32)>,
-    offset_us: Option<i128>,
-    windows: Vec<(u64, u64, Vec<subtrack_core::ImageCentroid>)>,
+    clock: ClockMap,
+    windows: Pending,
     /// Packets decoded.
     pub packets: u64,
     /// Events decoded.
     pub events: u64,
+    /// Times the encoding or geometry changed and the stream was started afresh.
+    pub stream_changes: u64,
+    /// Windows refused because their time mapped before the host clock's zero.
+    pub refused_windows: u64,
 }
 
 impl PacketDetector {
@@ -88,26 +171,80 @@ impl PacketDetector {
         Self {
             params,
             state: None,
-            offset_us: None,
+            clock: ClockMap::default(),
             windows: Vec::new(),
             packets: 0,
             events: 0,
+            stream_changes: 0,
+            refused_windows: 0,
         }
     }
 
-    fn map(&self, t: u64) -> TimeUs {
-        let off = self.offset_us.unwrap_or(0);
-        u64::try_from(i128::from(t) + off).unwrap_or(0)
+    /// The camera-to-host clock estimate.
+    pub fn clock(&self) -> &ClockMap {
+        &self.clock
     }
 
-    fn drain(&mut self, out: &mut Vec<EventWindow>) {
+    /// Maps the pending windows onto the host clock into `out`; the first window that
+    /// cannot be mapped is the error (the others are still delivered).
+    fn drain(&mut self, out: &mut Vec<EventWindow>) -> Result<(), String> {
+        let mut first_err = None;
         for (a, b, c) in std::mem::take(&mut self.windows) {
-            out.push(EventWindow {
-                t_start_us: self.map(a),
-                t_end_us: self.map(b),
-                centroids: c,
-            });
+            match (self.clock.map(a), self.clock.map(b)) {
+                (Ok(t_start_us), Ok(t_end_us)) => out.push(EventWindow {
+                    t_start_us,
+                    t_end_us,
+                    centroids: c,
+                }),
+                (Err(e), _) | (_, Err(e)) => {
+                    self.refused_windows += 1;
+                    first_err.get_or_insert(e);
+                }
+            }
         }
+        first_err.map_or(Ok(()), Err)
+    }
+
+    /// Makes the decoder and detector for `packet`'s encoding and geometry.
+    fn start(&mut self, packet: &EventPacket<'_>) -> Result<(), String> {
+        let dec = AnyDecoder::for_ros_packets(&packet.encoding, packet.width, packet.height)
+            .ok_or_else(|| {
+                format!(
+                    "unsupported encoding `{}` or geometry {}x{}",
+                    packet.encoding, packet.width, packet.height
+                )
+            })?;
+        let mut cfg = DetectorConfig::new(dec.geometry());
+        cfg.filter = self.params.filter;
+        cfg.cluster = self.params.cluster;
+        cfg.window_us = self.params.window_us;
+        let det = Detector::new(&cfg).map_err(|e| e.to_string())?;
+        self.state = Some((
+            dec,
+            det,
+            packet.encoding.clone(),
+            packet.width,
+            packet.height,
+        ));
+        Ok(())
+    }
+
+    /// Closes the current stream: its last window is mapped with the old clock.
+    fn end_stream(&mut self) {
+        if let Some((_, det, ..)) = self.state.as_mut() {
+            det.finish(collect(&mut self.windows));
+        }
+    }
+}
+
+/// A window callback that keeps the window's times and centroids in `windows`.
+fn collect(windows: &mut Pending) -> impl FnMut(&Window<'_>) + '_ {
+    move |w: &Window<'_>| {
+        windows.push((
+            w.t_start,
+            w.t_end,
+            w.clusters.iter().map(|c| c.centroid()).collect(),
+        ));
     }
 }
 
@@ -119,7 +256,7 @@ impl Default for PacketDetector {
 
 struct Sink<'a> {
     det: &'a mut Detector,
-    windows: &'a mut Vec<(u64, u64, Vec<subtrack_core::ImageCentroid>)>,
+    windows: &'a mut Pending,
     first: Option<u64>,
     n: u64,
 }
@@ -149,38 +286,20 @@ impl EventSource for PacketDetector {
         packet: &EventPacket<'_>,
         out: &mut Vec<EventWindow>,
     ) -> Result<(), String> {
-        let fresh = match &self.state {
-            Some((_, _, enc, w, h)) => {
-                if *enc != packet.encoding || *w != packet.width || *h != packet.height {
-                    return Err(format!(
-                        "packet is {} {}x{}, the stream was {enc} {w}x{h}",
-                        packet.encoding, packet.width, packet.height
-                    ));
-                }
-                false
-            }
-            None => true,
-        };
-        if fresh {
-            let dec = AnyDecoder::for_ros_packets(&packet.encoding, packet.width, packet.height)
-                .ok_or_else(|| {
-                    format!(
-                        "unsupported encoding `{}` or geometry {}x{}",
-                        packet.encoding, packet.width, packet.height
-                    )
-                })?;
-            let mut cfg = DetectorConfig::new(dec.geometry());
-            cfg.filter = self.params.filter;
-            cfg.cluster = self.params.cluster;
-            cfg.window_us = self.params.window_us;
-            let det = Detector::new(&cfg).map_err(|e| e.to_string())?;
-            self.state = Some((
-                dec,
-                det,
-                packet.encoding.clone(),
-                packet.width,
-                packet.height,
-            ));
+        let changed = self.state.as_ref().is_some_and(|(_, _, enc, w, h)| {
+            *enc != packet.encoding || *w != packet.width || *h != packet.height
+        });
+        if changed {
+            // A new stream: what the old one held is delivered on the old clock.
+            self.end_stream();
+            let r = self.drain(out);
+            self.state = None;
+            self.clock.restart();
+            self.stream_changes += 1;
+            r?;
+        }
+        if self.state.is_none() {
+            self.start(packet)?;
         }
         let Some((dec, det, ..)) = self.state.as_mut() else {
             return Err("event decoder missing".into());
@@ -195,26 +314,17 @@ impl EventSource for PacketDetector {
         let (first, n) = (sink.first, sink.n);
         self.packets += 1;
         self.events += n;
-        if self.offset_us.is_none()
-            && let Some(f) = first
-        {
-            self.offset_us = Some(i128::from(t_us) - i128::from(f));
+        if let Some(f) = first {
+            self.clock.observe(f, t_us);
         }
-        self.drain(out);
-        r.map_err(|e| e.to_string())
+        let mapped = self.drain(out);
+        r.map_err(|e| e.to_string())?;
+        mapped
     }
 
     fn flush(&mut self, out: &mut Vec<EventWindow>) {
-        if let Some((_, det, ..)) = self.state.as_mut() {
-            let windows = &mut self.windows;
-            det.finish(|w: &Window<'_>| {
-                windows.push((
-                    w.t_start,
-                    w.t_end,
-                    w.clusters.iter().map(|c| c.centroid()).collect(),
-                ));
-            });
-        }
-        self.drain(out);
+        self.end_stream();
+        // A window that cannot be mapped is counted in `refused_windows`.
+        let _ = self.drain(out);
     }
 }
