@@ -239,6 +239,15 @@ fn write_inputs(dir: &Path) -> Vec<(&'static str, Vec<u8>)> {
             b"[mavlink]\nautopilot_component_id = 0\n".to_vec(),
         ),
         ("horizon.toml", b"[nmpc]\nhorizon_s = 3.0\n".to_vec()),
+        // A header-less EVT 3.0 stream whose first word's low byte is 0x25 ('%').
+        (
+            "percent.raw",
+            evt3()[b"% evt 3.0\n% format EVT3;height=720;width=1280\n% end\n".len()..]
+                .iter()
+                .enumerate()
+                .map(|(i, &b)| if i == 0 { 0x25 } else { b })
+                .collect(),
+        ),
         (
             "huge.json",
             include_str!("../docs/examples/nmpc_follow.json")
@@ -257,6 +266,13 @@ fn write_inputs(dir: &Path) -> Vec<(&'static str, Vec<u8>)> {
 
 fn cases() -> Vec<Case> {
     vec![
+        // 20: a '%' that starts binary data is not taken for a header.
+        case(
+            "events decode, header-less 0x25",
+            &["events", "decode", "percent.raw", "-o", "p.csv"],
+            3,
+            "holding binary data",
+        ),
         // 20: a number no 32-bit float holds is named by its path, not "pose x".
         case(
             "nmpc, 1e39",

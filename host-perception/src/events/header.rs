@@ -96,6 +96,18 @@ pub fn header_len(bytes: &[u8]) -> Option<usize> {
     None
 }
 
+/// Why a `%` line holding binary data is refused: it is no header, and guessing would
+/// decode from the wrong byte.
+const NOT_TEXT: &str = "a '%' header line holding binary data: a recording without a text \
+header whose first byte happens to be 0x25 ('%') cannot be told from a header; Prophesee \
+recordings start with one (`% evt 3.0` … `% end`): add it";
+
+/// A header line is text: UTF-8 without control characters other than tab and CR.
+fn is_text(line: &[u8]) -> bool {
+    std::str::from_utf8(line)
+        .is_ok_and(|s| !s.chars().any(|c| c.is_control() && c != '\t' && c != '\r'))
+}
+
 /// Parses a complete header (the first `len` bytes, as found by [`header_len`]).
 pub fn parse(bytes: &[u8]) -> Result<Header, Error> {
     let mut h = Header::default();
@@ -104,11 +116,21 @@ pub fn parse(bytes: &[u8]) -> Result<Header, Error> {
     let mut height: Option<(u16, usize)> = None;
     while pos < bytes.len() && bytes[pos] == b'%' {
         let start = pos;
-        let nl = bytes[pos..]
-            .iter()
-            .position(|&b| b == b'\n')
-            .ok_or_else(|| bad(start, "header line without end of line"))?;
+        let Some(nl) = bytes[pos..].iter().position(|&b| b == b'\n') else {
+            let rest = &bytes[pos + 1..];
+            return Err(bad(
+                start,
+                if is_text(rest) {
+                    "header line without end of line"
+                } else {
+                    NOT_TEXT
+                },
+            ));
+        };
         let raw = &bytes[pos + 1..pos + nl];
+        if !is_text(raw) {
+            return Err(bad(start, NOT_TEXT));
+        }
         pos += nl + 1;
         let line = String::from_utf8_lossy(raw);
         let line = line.trim();
@@ -235,6 +257,21 @@ mod tests {
         assert!(parse(b"% geometry 0x720\n").is_err());
         assert!(parse(b"% geometry 99999x720\n").is_err());
         assert!(parse(b"% Width 640\n").is_err());
+    }
+
+    #[test]
+    fn a_binary_stream_starting_with_0x25_is_no_header() {
+        // EVT 3.0 words of a header-less stream: the first one's low byte is '%'.
+        let mut b = Vec::new();
+        for w in [0x8025u16, 0x6000, 0x0012, 0x2034, 0x000A, 0x4001] {
+            b.extend_from_slice(&w.to_le_bytes());
+        }
+        for bytes in [&b[..], &b[..4]] {
+            let e = parse(bytes).unwrap_err().to_string();
+            assert!(e.contains("binary data") && e.contains("0x25"), "{e}");
+        }
+        // A text line is still a header line, tabs and CR included.
+        assert!(parse(b"% evt 3.0\r\n% serial\t00ca0009\n% end\n").is_ok());
     }
 
     #[test]
