@@ -118,6 +118,8 @@ pub struct Track {
     last_ranged: (TimeUs, Point2),
     hits: u8,
     active: bool,
+    /// Tracks started so far; the current one's id.
+    started: u32,
 }
 
 const H: Matrix2x4<f32> = Matrix2x4::new(1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0);
@@ -136,6 +138,7 @@ impl Track {
             last_ranged: (0, Point2::default()),
             hits: 0,
             active: false,
+            started: 0,
         })
     }
 
@@ -268,6 +271,7 @@ impl Track {
             self.last_ranged = (t_us, z.xy());
             self.hits = 1;
             self.active = true;
+            self.started = self.started.wrapping_add(1);
             return Ok(UpdateOutcome::Started);
         }
         let Some((y, s_inv)) = self.innovation(z.xy()) else {
@@ -359,6 +363,23 @@ impl Track {
     pub fn position(&self) -> Option<Point3> {
         self.active
             .then(|| Point3::new(self.x[0], self.x[1], self.z))
+    }
+
+    /// The current track's id: 1 for the first track started, one more for each new
+    /// one (0 before any), so a log shows when the person was lost and started afresh.
+    pub fn id(&self) -> u32 {
+        self.started
+    }
+
+    /// The state covariance over (x, y, vx, vy), row by row, m² and (m/s)².
+    pub fn covariance(&self) -> [[f32; 4]; 4] {
+        let mut c = [[0.0; 4]; 4];
+        for (i, row) in c.iter_mut().enumerate() {
+            for (j, v) in row.iter_mut().enumerate() {
+                *v = self.p[(i, j)];
+            }
+        }
+        c
     }
 
     /// One-sigma position uncertainty (square root of the larger position variance).

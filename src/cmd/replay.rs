@@ -23,6 +23,10 @@ pub struct Args {
     /// Copy the input messages of the replayed topics into the output too.
     #[arg(long)]
     pub copy_inputs: bool,
+    /// Also write every cycle's numbers (track, pairs, case, NMPC) and the run's counts
+    /// as JSON (schema `subtrack.replay_summary/1`, docs/formats.md).
+    #[arg(long, value_name = "OUT.json")]
+    pub summary: Option<PathBuf>,
     /// Event topic (default: `topics.events` of the configuration).
     #[arg(long, value_name = "TOPIC")]
     pub events_topic: Option<String>,
@@ -100,6 +104,7 @@ pub fn replay_config(cfg: &RobotConfig) -> ReplayConfig {
 pub fn run(args: Args, cfg: &RobotConfig) -> Result<()> {
     let mut rc = replay_config(cfg);
     rc.copy_inputs = args.copy_inputs;
+    rc.summary_json = args.summary.clone();
     if let Some(t) = args.events_topic {
         rc.events_topic = t;
     }

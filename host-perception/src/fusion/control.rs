@@ -22,6 +22,25 @@ pub struct ControlOutput {
     pub path: Vec<Pose2>,
     /// A short status word (`converged`, `iteration_limit`, …).
     pub status: &'static str,
+    /// The NMPC's figures for this command (`None` when no NMPC solved: a stop, a
+    /// pursuit law).
+    pub solve: Option<SolveFigures>,
+}
+
+/// What one NMPC solve reports, for logs and the replay summary.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SolveFigures {
+    /// SQP iterations performed.
+    pub sqp_iterations: u32,
+    /// ADMM iterations, summed over the SQP iterations.
+    pub qp_iterations: u32,
+    /// The plan's objective on the nonlinear model.
+    pub cost: f32,
+    /// Least planned distance to the person's predicted position, metres (infinite
+    /// without a person).
+    pub min_distance: f32,
+    /// Greatest intrusion into the standoff over the plan, metres.
+    pub max_violation: f32,
 }
 
 impl ControlOutput {
@@ -31,6 +50,7 @@ impl ControlOutput {
             command: Command { v: 0.0, omega: 0.0 },
             path: Vec::new(),
             status,
+            solve: None,
         }
     }
 
@@ -47,6 +67,13 @@ impl ControlOutput {
                 .map(|s| Pose2::new(s.x, s.y, subtrack_core::wrap_angle(s.yaw)))
                 .collect(),
             status: sol.status.name(),
+            solve: Some(SolveFigures {
+                sqp_iterations: sol.sqp_iterations,
+                qp_iterations: sol.qp_iterations,
+                cost: sol.cost,
+                min_distance: sol.min_distance,
+                max_violation: sol.max_violation,
+            }),
         }
     }
 }
@@ -150,6 +177,7 @@ impl Controller for Pursuit {
             command: Command { v, omega },
             path,
             status: "pursuit",
+            solve: None,
         })
     }
 

@@ -219,10 +219,25 @@ pub struct CycleOutput {
     pub observation: Observation,
     /// The track's estimate after the update.
     pub track: Option<PersonEstimate>,
+    /// The track itself after the update, whatever its status (`None` while empty).
+    pub track_state: Option<TrackState>,
     /// The reference handed to the controller.
     pub reference: Reference,
     /// The controller's command and plan.
     pub control: ControlOutput,
+}
+
+/// The person's track as the replay summary reports it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrackState {
+    /// Which track: one more each time a track is started afresh.
+    pub id: u32,
+    /// Tentative, confirmed, coasting (or empty when it timed out).
+    pub status: subtrack_core::track::TrackStatus,
+    /// Position, world frame (z smoothed), metres.
+    pub position: Point3,
+    /// State covariance over (x, y, vx, vy), row by row.
+    pub covariance: [[f32; 4]; 4],
 }
 
 struct PendingScan {
@@ -541,6 +556,13 @@ impl<E: EventSource, C: Controller> FusionNode<E, C> {
         };
         self.times.control += t1.elapsed();
         let control = control.map_err(core("controller"))?;
+        let tr = self.tracker.track();
+        let track_state = tr.position().map(|position| TrackState {
+            id: tr.id(),
+            status: tr.status(t_us),
+            position,
+            covariance: tr.covariance(),
+        });
         out.push(CycleOutput {
             t_us,
             pose,
@@ -561,6 +583,7 @@ impl<E: EventSource, C: Controller> FusionNode<E, C> {
             target,
             observation: d.observation,
             track: d.track,
+            track_state,
             reference: d.reference,
             control,
         });

@@ -12,6 +12,7 @@ mod detect;
 pub mod foxglove;
 pub mod log;
 mod output;
+pub mod summary;
 pub mod synth;
 pub mod writer;
 
@@ -53,6 +54,9 @@ pub struct ReplayConfig {
     pub events: crate::fusion::EventParams,
     /// Set (by a SIGINT handler, say) to stop reading; the output is finished as usual.
     pub interrupt: Interrupt,
+    /// Also write every cycle's numbers as JSON here ([`summary`]; written beside it
+    /// and renamed when complete).
+    pub summary_json: Option<std::path::PathBuf>,
 }
 
 /// A flag that stops a replay between two messages; clones share it.
@@ -85,6 +89,7 @@ impl Default for ReplayConfig {
             fusion: FusionParams::default(),
             events: crate::fusion::EventParams::default(),
             interrupt: Interrupt::default(),
+            summary_json: None,
         }
     }
 }
@@ -425,7 +430,17 @@ pub fn replay_with<R: Read + Seek, W: Write + Seek, E: EventSource, C: Controlle
     controller: C,
 ) -> Result<(Summary, W), ReplayError> {
     let started = Instant::now();
+    let json = match &config.summary_json {
+        Some(path) => {
+            let f = crate::outfile::OutputFile::create(path, &[])?;
+            let w = summary::SummaryWriter::new(std::io::BufWriter::new(f))
+                .map_err(json_error(path))?;
+            Some((path, w))
+        }
+        None => None,
+    };
     let mut run = Run {
+        json,
         node: FusionNode::new(config.fusion.clone(), events, controller)?,
         writer: McapLogWriter::new(out, "")?,
         out_writer: output::OutputWriter::new(config),
@@ -463,6 +478,7 @@ pub fn replay_with<R: Read + Seek, W: Write + Seek, E: EventSource, C: Controlle
         node,
         writer,
         mut summary,
+        json,
         ..
     } = run;
     let out = writer.finish()?;
@@ -479,8 +495,22 @@ pub fn replay_with<R: Read + Seek, W: Write + Seek, E: EventSource, C: Controlle
     summary.cycles = ns.cycles;
     summary.event_windows = ns.windows;
     summary.fused = ns.fused;
+    if let Some((path, w)) = json {
+        let f = w.finish(&summary).map_err(json_error(path))?;
+        f.into_inner()
+            .map_err(|e| json_error(path)(e.into_error()))?
+            .commit()?;
+    }
     summary.wall = started.elapsed();
     Ok((summary, out))
+}
+
+/// The error of writing the JSON summary at `path`.
+fn json_error(path: &std::path::Path) -> impl Fn(std::io::Error) -> ReplayError + '_ {
+    move |source| ReplayError::Io {
+        path: path.display().to_string(),
+        source,
+    }
 }
 
 /// Fills the ignored and missing topic lists.
@@ -510,6 +540,10 @@ struct Run<'a, W: Write + Seek, E: EventSource, C: Controller> {
     summary: Summary,
     cycles: Vec<CycleOutput>,
     config: &'a ReplayConfig,
+    json: Option<(
+        &'a std::path::PathBuf,
+        summary::SummaryWriter<std::io::BufWriter<crate::outfile::OutputFile>>,
+    )>,
 }
 
 impl<W: Write + Seek, E: EventSource, C: Controller> Run<'_, W, E, C> {
@@ -528,6 +562,9 @@ impl<W: Write + Seek, E: EventSource, C: Controller> Run<'_, W, E, C> {
         let tw = Instant::now();
         for c in self.cycles.drain(..) {
             self.summary.event_clusters_detected += c.event_clusters_detected as u64;
+            if let Some((path, w)) = &mut self.json {
+                w.cycle(&c).map_err(json_error(path))?;
+            }
             self.out_writer
                 .write(&mut self.writer, &c, &mut self.summary)?;
         }
@@ -657,6 +694,9 @@ pub fn replay_file_with<E: EventSource, C: Controller>(
     };
     // Output = input is refused before anything is opened for writing.
     crate::outfile::check_target(output, &[input])?;
+    if let Some(j) = &config.summary_json {
+        crate::outfile::check_target(j, &[input, output])?;
+    }
     let f = std::fs::File::open(input).map_err(io(input))?;
     let meta = f.metadata().map_err(io(input))?;
     if meta.is_dir() {
