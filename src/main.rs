@@ -50,7 +50,10 @@ enum Command {
 
 fn main() -> ExitCode {
     output::init();
-    let cli = Cli::parse();
+    let cli = match output::parse_args::<Cli>() {
+        Ok(cli) => cli,
+        Err(code) => return code,
+    };
     let result = RobotConfig::load(cli.config.as_deref())
         .map_err(anyhow::Error::from)
         .and_then(|cfg| match cli.command {

@@ -9,7 +9,7 @@
 //! The codes are listed in `docs/cli.md`.
 
 use std::fmt;
-use std::io::{self, Write};
+use std::io::{self, IsTerminal, Write};
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use subtrack_perception::outfile::OutFileError;
@@ -181,6 +181,32 @@ pub fn exit_code(e: &anyhow::Error) -> Exit {
         }
     }
     Exit::Failed
+}
+
+/// Parses the command line. Help and version go to standard output through this layer,
+/// so a closed or broken standard output ends them with its exit code (1 or 141), not
+/// with a silent 0; a bad command line is a usage error (2) on standard error.
+pub fn parse_args<P: clap::Parser>() -> Result<P, ExitCode> {
+    let e = match P::try_parse() {
+        Ok(parsed) => return Ok(parsed),
+        Err(e) => e,
+    };
+    let terminal = if e.use_stderr() {
+        io::stderr().is_terminal()
+    } else {
+        io::stdout().is_terminal()
+    };
+    let styled = e.render();
+    let text = if terminal {
+        styled.ansi().to_string()
+    } else {
+        styled.to_string()
+    };
+    if e.use_stderr() {
+        err!("{text}");
+        return Err(ExitCode::from(Exit::Usage as u8));
+    }
+    Err(exit(out!("{text}").map_err(anyhow::Error::from)))
 }
 
 /// Reports a command's result on standard error and returns its exit code.

@@ -473,6 +473,12 @@ fn cases() -> Vec<Case> {
             ),
             Io::StdoutClosed,
         ),
+        // 20: help on a closed standard output is a failure, not a silent 0.
+        with_io(
+            case("--help >&-", &["--help"], 1, "standard output is closed"),
+            Io::StdoutClosed,
+        ),
+        case("a bad argument", &["--bogus"], 2, "unexpected argument"),
         // 14: configuration.
         case(
             "config check, bad value",
