@@ -49,7 +49,7 @@ use subtrack_perception::fusion::{
     Command, CycleOutput, FusionNode, FusionParams, Input, default_rig,
 };
 use subtrack_perception::lidar::cloud::{OUSTER_POINT_STEP, ouster_fields};
-use subtrack_perception::replay::writer::FrameTree;
+use subtrack_perception::replay::writer::{FrameTree, write_ros_results};
 use subtrack_perception::replay::{McapLogWriter, WriteError};
 use subtrack_perception::ros::{
     EventPacket, Header, Odometry as OdomMsg, PointCloud2, Pose as RosPose, StdString, schemas,
@@ -1156,7 +1156,9 @@ fn run_with(
                             data: msg.to_string(),
                         }
                         .encode(),
-                    )
+                    )?;
+                    // The results as standard ROS 2 messages (target, path, cmd_vel, markers).
+                    write_ros_results(w, "odom", &rig, c, (t_next + EPOCH_US) * 1000)
                 })?;
             }
             scored.push(s);

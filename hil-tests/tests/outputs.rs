@@ -115,6 +115,26 @@ fn assert_bag(b: &Value) {
         "{b}"
     );
     assert_eq!(strings(&b["frames"]["/odom"]), ["odom"], "{b}");
+    // The follower's results, as standard ROS 2 messages in the world frame.
+    for (t, ty) in [
+        ("/subtrack/target_pose", "geometry_msgs/msg/PoseStamped"),
+        ("/subtrack/reference", "geometry_msgs/msg/PoseStamped"),
+        ("/subtrack/predicted_path", "nav_msgs/msg/Path"),
+        ("/subtrack/cmd_vel", "geometry_msgs/msg/Twist"),
+        ("/subtrack/markers", "visualization_msgs/msg/MarkerArray"),
+    ] {
+        assert_eq!(b["topics"][t]["type"], ty, "{t}: {b}");
+        assert!(b["topics"][t]["count"].as_u64().unwrap() >= 10, "{t}: {b}");
+        if !matches!(t, "/subtrack/cmd_vel" | "/subtrack/markers") {
+            assert_eq!(strings(&b["frames"][t]), ["odom"], "{t}: {b}");
+        }
+    }
+    // Only the camera driver's own type is missing from rosbags' stores.
+    assert_eq!(
+        strings(&b["registered"]),
+        ["event_camera_msgs/msg/EventPacket"],
+        "{b}"
+    );
 }
 
 #[test]

@@ -41,6 +41,20 @@ def record_frames(out, ts, type_name, topic, data):
             f.append(msg.header.frame_id)
 
 
+def compare_definitions(out, topic, schema, stores):
+    """The bag's own ros2msg text (which Foxglove and ros2 bag decode with) must define
+    every type the stores know exactly as they do: same fields, same types, same order."""
+    try:
+        own = get_types_from_msg(schema.data.decode(), schema.name)
+    except Exception as e:  # noqa: BLE001 - any failure is the finding
+        out["errors"].append(f"{topic}: definition of {schema.name} does not parse: {e}")
+        return
+    for name, ts in stores.items():
+        for t, (_consts, fields) in own.items():
+            if t in ts.fielddefs and ts.fielddefs[t][1] != fields:
+                out["errors"].append(f"{topic}: {t} differs from rosbags' {name} definition")
+
+
 def check(path):
     out = {"file": path, "errors": [], "topics": {}, "registered": [], "frames": {}, "tf_edges": {}}
     stores = {k: get_typestore(v) for k, v in STORES.items()}
@@ -64,6 +78,7 @@ def check(path):
                 continue
             if s.encoding != "ros2msg" or not TYPE_NAME.match(s.name):
                 out["errors"].append(f"{c.topic}: schema {s.name!r} encoding {s.encoding!r}")
+            compare_definitions(out, c.topic, s, stores)
             for name, ts in stores.items():
                 if s.name not in ts.fielddefs:
                     ts.register(get_types_from_msg(s.data.decode(), s.name))

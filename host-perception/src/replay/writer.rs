@@ -460,3 +460,142 @@ mod tests {
         ));
     }
 }
+
+/// The follower's results as standard ROS 2 messages, for a bag (`ros2` profile, cdr):
+/// topics [`ros_topic`].
+pub mod ros_topic {
+    /// `geometry_msgs/msg/PoseStamped`: the fused target in the world (when located).
+    pub const TARGET: &str = "/subtrack/target_pose";
+    /// `geometry_msgs/msg/PoseStamped`: the reference goal.
+    pub const REFERENCE: &str = "/subtrack/reference";
+    /// `nav_msgs/msg/Path`: the controller's planned poses.
+    pub const PATH: &str = "/subtrack/predicted_path";
+    /// `geometry_msgs/msg/Twist`: the commanded v (linear.x) and ω (angular.z).
+    pub const CMD_VEL: &str = "/subtrack/cmd_vel";
+    /// `visualization_msgs/msg/MarkerArray`: LiDAR clusters, target, event rays.
+    pub const MARKERS: &str = "/subtrack/markers";
+}
+
+/// Writes one fusion cycle's results as standard ROS 2 messages in `world` (see
+/// [`ros_topic`]).
+pub fn write_ros_results<W: Write + Seek>(
+    w: &mut McapLogWriter<W>,
+    world: &str,
+    rig: &subtrack_core::frames::SensorRig,
+    c: &crate::fusion::CycleOutput,
+    t_ns: u64,
+) -> Result<(), WriteError> {
+    use crate::ros::{Header, Marker, MarkerArray, Path, Pose, Twist};
+    let header = Header::new(c.t_us * 1_000, world);
+    let stamped = |pose| PoseStamped {
+        header: header.clone(),
+        pose,
+    };
+    if let Some(t) = &c.target {
+        let p = Pose {
+            position: [
+                f64::from(t.world.x),
+                f64::from(t.world.y),
+                f64::from(t.world.z),
+            ],
+            ..Pose::default()
+        };
+        w.write_pose_stamped(ros_topic::TARGET, t_ns, &stamped(p))?;
+    }
+    let g = c.reference.goal;
+    let goal = Pose::planar(f64::from(g.x), f64::from(g.y), f64::from(g.yaw));
+    w.write_pose_stamped(ros_topic::REFERENCE, t_ns, &stamped(goal))?;
+    let path = Path {
+        header: header.clone(),
+        poses: c
+            .control
+            .path
+            .iter()
+            .map(|p| {
+                stamped(Pose::planar(
+                    f64::from(p.x),
+                    f64::from(p.y),
+                    f64::from(p.yaw),
+                ))
+            })
+            .collect(),
+    };
+    w.write_cdr(ros_topic::PATH, schemas::PATH, t_ns, &path.encode())?;
+    let cmd = Twist {
+        linear: [f64::from(c.control.command.v), 0.0, 0.0],
+        angular: [0.0, 0.0, f64::from(c.control.command.omega)],
+    };
+    w.write_cdr(ros_topic::CMD_VEL, schemas::TWIST, t_ns, &cmd.encode())?;
+    // Markers: clear the previous cycle's, then clusters, target and rays.
+    let mut markers = vec![Marker {
+        header: header.clone(),
+        action: Marker::DELETEALL,
+        ..Marker::default()
+    }];
+    let base = |ns: &str, id: usize, kind: i32, pose: Pose, scale, color| Marker {
+        header: header.clone(),
+        ns: ns.to_owned(),
+        id: i32::try_from(id).unwrap_or(i32::MAX),
+        kind,
+        pose,
+        scale,
+        color,
+        lifetime_ns: 250_000_000,
+        ..Marker::default()
+    };
+    let yaw = f64::from(c.pose.yaw);
+    for (i, (cl, wp)) in c.lidar_clusters.iter().zip(&c.lidar_world).enumerate() {
+        let paired = c.pairing.event_for(i).is_some();
+        let mut pose = Pose::planar(
+            f64::from(wp.x),
+            f64::from(wp.y),
+            yaw + f64::from(rig.lidar.yaw),
+        );
+        pose.position[2] = f64::from(wp.z);
+        let size = |k: usize| f64::from(cl.max[k] - cl.min[k]).max(0.05);
+        let color = if paired {
+            [0.1, 0.9, 0.2, 0.8]
+        } else {
+            [0.6, 0.6, 0.6, 0.5]
+        };
+        markers.push(base(
+            "lidar_clusters",
+            i,
+            Marker::CUBE,
+            pose,
+            [size(0), size(1), size(2)],
+            color,
+        ));
+    }
+    if let Some(t) = &c.target {
+        let pose = Pose {
+            position: [
+                f64::from(t.world.x),
+                f64::from(t.world.y),
+                f64::from(t.world.z),
+            ],
+            ..Pose::default()
+        };
+        let color = if t.fused {
+            [0.1, 0.9, 0.2, 0.8]
+        } else {
+            [0.2, 0.5, 1.0, 0.9]
+        };
+        markers.push(base("target", 0, Marker::SPHERE, pose, [0.3; 3], color));
+    }
+    let cam = subtrack_core::frames::robot_to_world(rig.camera_origin_in_robot(), &c.pose);
+    for (i, b) in c.event_bearings.iter().enumerate() {
+        let mut pose = Pose::planar(f64::from(cam.x), f64::from(cam.y), yaw + f64::from(*b));
+        pose.position[2] = f64::from(cam.z);
+        markers.push(base(
+            "event_rays",
+            i,
+            Marker::ARROW,
+            pose,
+            [6.0, 0.02, 0.02],
+            [1.0, 0.55, 0.0, 0.9],
+        ));
+    }
+    let m = MarkerArray { markers };
+    w.write_cdr(ros_topic::MARKERS, schemas::MARKER_ARRAY, t_ns, &m.encode())
+}

@@ -465,6 +465,100 @@ impl Path {
     }
 }
 
+/// `visualization_msgs/msg/Marker` (the fields subtrack sets; texture, UV coordinates
+/// and mesh are written empty).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Marker {
+    /// Stamp and frame.
+    pub header: Header,
+    /// Namespace.
+    pub ns: String,
+    /// Identifier within the namespace.
+    pub id: i32,
+    /// Shape (`Marker::CUBE`, `Marker::SPHERE`, `Marker::ARROW`, `Marker::LINE_STRIP`,
+    /// `Marker::TEXT_VIEW_FACING`).
+    pub kind: i32,
+    /// 0 = add/modify, 3 = delete all.
+    pub action: i32,
+    /// Pose of the shape.
+    pub pose: Pose,
+    /// Size along each axis, metres.
+    pub scale: [f64; 3],
+    /// Colour r, g, b, a in 0..1.
+    pub color: [f32; 4],
+    /// How long it stays, nanoseconds (0: until replaced).
+    pub lifetime_ns: u64,
+    /// Points (line strips).
+    pub points: Vec<[f64; 3]>,
+    /// Text (text markers).
+    pub text: String,
+}
+
+impl Marker {
+    /// `ARROW`.
+    pub const ARROW: i32 = 0;
+    /// `CUBE`.
+    pub const CUBE: i32 = 1;
+    /// `SPHERE`.
+    pub const SPHERE: i32 = 2;
+    /// `LINE_STRIP`.
+    pub const LINE_STRIP: i32 = 4;
+    /// `TEXT_VIEW_FACING`.
+    pub const TEXT_VIEW_FACING: i32 = 9;
+    /// `DELETEALL`.
+    pub const DELETEALL: i32 = 3;
+
+    fn write(&self, w: &mut CdrWriter) {
+        self.header.write(w);
+        w.string(&self.ns);
+        w.i32(self.id);
+        w.i32(self.kind);
+        w.i32(self.action);
+        self.pose.write(w);
+        w.f64_array(&self.scale);
+        for c in self.color {
+            w.f32(c);
+        }
+        w.i32(i32::try_from(self.lifetime_ns / 1_000_000_000).unwrap_or(i32::MAX));
+        w.u32((self.lifetime_ns % 1_000_000_000) as u32);
+        w.bool(false); // frame_locked
+        w.sequence_len(self.points.len());
+        for p in &self.points {
+            w.f64_array(p);
+        }
+        w.sequence_len(0); // colors
+        w.string(""); // texture_resource
+        self.header.write(w); // texture.header
+        w.string(""); // texture.format
+        w.sequence_len(0); // texture.data
+        w.sequence_len(0); // uv_coordinates
+        w.string(&self.text);
+        w.string(""); // mesh_resource
+        w.string(""); // mesh_file.filename
+        w.sequence_len(0); // mesh_file.data
+        w.bool(false); // mesh_use_embedded_materials
+    }
+}
+
+/// `visualization_msgs/msg/MarkerArray`.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct MarkerArray {
+    /// The markers.
+    pub markers: Vec<Marker>,
+}
+
+impl MarkerArray {
+    /// Encodes as a little-endian CDR message.
+    pub fn encode(&self) -> Vec<u8> {
+        let mut w = CdrWriter::new();
+        w.sequence_len(self.markers.len());
+        for m in &self.markers {
+            m.write(&mut w);
+        }
+        w.finish()
+    }
+}
+
 /// `std_msgs/msg/String`: one text (the simulator's JSON records and link events, so
 /// a bag carries them in a standard type every ROS 2 tool can play).
 #[derive(Debug, Clone, PartialEq, Eq, Default)]

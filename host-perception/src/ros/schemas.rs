@@ -37,6 +37,8 @@ pub const POSE_STAMPED: &str = "geometry_msgs/msg/PoseStamped";
 pub const TF_MESSAGE: &str = "tf2_msgs/msg/TFMessage";
 /// Schema name of `nav_msgs/msg/Path`.
 pub const PATH: &str = "nav_msgs/msg/Path";
+/// Schema name of `visualization_msgs/msg/MarkerArray`.
+pub const MARKER_ARRAY: &str = "visualization_msgs/msg/MarkerArray";
 /// Schema name of `std_msgs/msg/String`.
 pub const STRING: &str = "std_msgs/msg/String";
 /// Schema name of `geometry_msgs/msg/Twist`.
@@ -141,6 +143,50 @@ pub fn definition(schema: &str) -> Option<String> {
         ]
         .concat(),
         STRING => "string data\n".to_owned(),
+        MARKER_ARRAY => [
+            "visualization_msgs/Marker[] markers\n",
+            dep!(
+                "visualization_msgs/Marker",
+                concat!(
+                    "int32 ARROW=0\nint32 CUBE=1\nint32 SPHERE=2\nint32 CYLINDER=3\n",
+                    "int32 LINE_STRIP=4\nint32 LINE_LIST=5\nint32 CUBE_LIST=6\n",
+                    "int32 SPHERE_LIST=7\nint32 POINTS=8\nint32 TEXT_VIEW_FACING=9\n",
+                    "int32 MESH_RESOURCE=10\nint32 TRIANGLE_LIST=11\nint32 ARROW_STRIP=12\n",
+                    "int32 ADD=0\nint32 MODIFY=0\nint32 DELETE=2\nint32 DELETEALL=3\n",
+                    "std_msgs/Header header\nstring ns\nint32 id\nint32 type\nint32 action\n",
+                    "geometry_msgs/Pose pose\ngeometry_msgs/Vector3 scale\n",
+                    "std_msgs/ColorRGBA color\nbuiltin_interfaces/Duration lifetime\n",
+                    "bool frame_locked\ngeometry_msgs/Point[] points\n",
+                    "std_msgs/ColorRGBA[] colors\nstring texture_resource\n",
+                    "sensor_msgs/CompressedImage texture\n",
+                    "visualization_msgs/UVCoordinate[] uv_coordinates\nstring text\n",
+                    "string mesh_resource\nvisualization_msgs/MeshFile mesh_file\n",
+                    "bool mesh_use_embedded_materials\n"
+                )
+            ),
+            HEADER,
+            TIME,
+            &pose,
+            VECTOR3,
+            dep!(
+                "std_msgs/ColorRGBA",
+                "float32 r\nfloat32 g\nfloat32 b\nfloat32 a\n"
+            ),
+            dep!(
+                "builtin_interfaces/Duration",
+                "int32 sec\nuint32 nanosec\n"
+            ),
+            dep!(
+                "sensor_msgs/CompressedImage",
+                "std_msgs/Header header\nstring format\nuint8[] data\n"
+            ),
+            dep!("visualization_msgs/UVCoordinate", "float32 u\nfloat32 v\n"),
+            dep!(
+                "visualization_msgs/MeshFile",
+                "string filename\nuint8[] data\n"
+            ),
+        ]
+        .concat(),
         TWIST => [
             "geometry_msgs/Vector3 linear\ngeometry_msgs/Vector3 angular\n",
             VECTOR3,
