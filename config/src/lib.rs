@@ -266,6 +266,20 @@ pub struct Fusion {
     pub max_sync_ms: f32,
     /// Odometry older than this makes a cycle's pose stale (no track update, stop), ms.
     pub pose_timeout_ms: f32,
+    /// Whether the raw-cloud guard clamps the speed against every LiDAR return in the path.
+    pub guard_enabled: bool,
+    /// Half the guard's corridor: half the robot's width plus a margin, metres.
+    pub guard_half_width: f32,
+    /// The guard ignores returns lower than this above the floor, metres.
+    pub guard_min_height: f32,
+    /// The guard ignores returns higher than this above the floor, metres.
+    pub guard_max_height: f32,
+    /// Deceleration the guard assumes the base brakes with, m/s².
+    pub guard_decel: f32,
+    /// Time from a scan to the wheels acting on its command, seconds.
+    pub guard_reaction_s: f32,
+    /// Returns this close to the tracked person are left to the controller, metres.
+    pub guard_tracked_radius: f32,
 }
 
 impl Default for Fusion {
@@ -279,6 +293,13 @@ impl Default for Fusion {
             stop_assumed_after_s: 0.3,
             max_sync_ms: 100.0,
             pose_timeout_ms: 500.0,
+            guard_enabled: true,
+            guard_half_width: 0.5,
+            guard_min_height: 0.3,
+            guard_max_height: 2.0,
+            guard_decel: 1.0,
+            guard_reaction_s: 0.3,
+            guard_tracked_radius: 0.6,
         }
     }
 }
@@ -857,6 +878,17 @@ impl RobotConfig {
         non_negative("fusion.stop_assumed_after_s", f.stop_assumed_after_s)?;
         positive("fusion.max_sync_ms", f.max_sync_ms)?;
         positive("fusion.pose_timeout_ms", f.pose_timeout_ms)?;
+        positive("fusion.guard_half_width", f.guard_half_width)?;
+        non_negative("fusion.guard_min_height", f.guard_min_height)?;
+        check(
+            f.guard_max_height.is_finite() && f.guard_max_height > f.guard_min_height,
+            "fusion.guard_max_height",
+            f.guard_max_height,
+            "must be > fusion.guard_min_height",
+        )?;
+        positive("fusion.guard_decel", f.guard_decel)?;
+        non_negative("fusion.guard_reaction_s", f.guard_reaction_s)?;
+        non_negative("fusion.guard_tracked_radius", f.guard_tracked_radius)?;
         let t = &self.track;
         positive("track.accel_noise", t.accel_noise)?;
         positive("track.meas_sigma", t.meas_sigma)?;

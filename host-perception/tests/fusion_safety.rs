@@ -217,3 +217,27 @@ fn after_a_stop_the_rate_limits_start_from_zero_not_the_old_speed() {
         next.control.command.v
     );
 }
+
+#[test]
+fn a_person_no_sensor_sees_as_a_vest_is_not_approached_below_the_standoff() {
+    // A sign 7 m ahead blinks and reflects like a vest and is taken for the person; a
+    // real person in a dark coat stands 3.5 m ahead, in the way.
+    let standoff = FusionParams::default().reference.standoff;
+    let unseen = Point2::new(3.5, 0.0);
+    let (out, poses) = closed_loop_with(60, Point2::new(7.0, 0.0), &[unseen], |_| true);
+    let closest = poses
+        .iter()
+        .map(|p| p.position().distance(unseen))
+        .fold(f32::INFINITY, f32::min);
+    assert!(
+        closest >= standoff,
+        "came within {closest:.2} m of the unseen person (standoff {standoff})"
+    );
+    assert!(
+        out.iter()
+            .any(|c| c.control.guard.is_some_and(|g| g.clamped)),
+        "the guard clamped"
+    );
+    // It did drive towards the sign until then.
+    assert!(poses.last().unwrap().x > 1.0, "{:?}", poses.last());
+}

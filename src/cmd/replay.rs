@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use subtrack_config::{LidarClustering, ReflectorField, RobotConfig};
 use subtrack_perception::events::cluster::JoinConfig;
-use subtrack_perception::fusion::{EventParams, FusionParams};
+use subtrack_perception::fusion::{EventParams, FusionParams, GuardParams};
 use subtrack_perception::lidar::{
     ClusterMethod, EuclidParams, FilterParams, KMeansParams, LidarParams, Threshold, ValueField,
 };
@@ -94,9 +94,25 @@ pub fn replay_config(cfg: &RobotConfig) -> ReplayConfig {
             align_tolerance_us: (f64::from(cfg.fusion.max_sync_ms) * 1e3).round() as u64,
             lidar_silence_us: 3 * period_us,
             pose_timeout_us: (f64::from(cfg.fusion.pose_timeout_ms) * 1e3).round() as u64,
+            guard: guard_params(cfg),
         },
         events,
         ..ReplayConfig::default()
+    }
+}
+
+/// The raw-cloud guard's parameters from the `fusion.guard_*` keys.
+pub fn guard_params(cfg: &RobotConfig) -> GuardParams {
+    let f = &cfg.fusion;
+    GuardParams {
+        enabled: f.guard_enabled,
+        half_width: f.guard_half_width,
+        min_height: f.guard_min_height,
+        max_height: f.guard_max_height,
+        decel: f.guard_decel,
+        reaction_s: f.guard_reaction_s,
+        tracked_radius: f.guard_tracked_radius,
+        ..GuardParams::default()
     }
 }
 
@@ -105,6 +121,7 @@ pub fn run(args: Args, cfg: &RobotConfig) -> Result<()> {
     let mut rc = replay_config(cfg);
     rc.copy_inputs = args.copy_inputs;
     rc.summary_json = args.summary.clone();
+    rc.lidar_layout = Some((u32::from(cfg.lidar.channels), u32::from(cfg.lidar.columns)));
     if let Some(t) = args.events_topic {
         rc.events_topic = t;
     }

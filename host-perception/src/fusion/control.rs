@@ -22,6 +22,9 @@ pub struct ControlOutput {
     pub path: Vec<Pose2>,
     /// A short status word (`converged`, `iteration_limit`, …).
     pub status: &'static str,
+    /// What the raw-cloud guard found on the path and whether it clamped the speed
+    /// (`None` when it did not run: a stop, no recent scan, or the guard off).
+    pub guard: Option<super::guard::GuardOutcome>,
     /// The NMPC's figures for this command (`None` when no NMPC solved: a stop, a
     /// pursuit law).
     pub solve: Option<SolveFigures>,
@@ -50,6 +53,7 @@ impl ControlOutput {
             command: Command { v: 0.0, omega: 0.0 },
             path: Vec::new(),
             status,
+            guard: None,
             solve: None,
         }
     }
@@ -67,6 +71,7 @@ impl ControlOutput {
                 .map(|s| Pose2::new(s.x, s.y, subtrack_core::wrap_angle(s.yaw)))
                 .collect(),
             status: sol.status.name(),
+            guard: None,
             solve: Some(SolveFigures {
                 sqp_iterations: sol.sqp_iterations,
                 qp_iterations: sol.qp_iterations,
@@ -177,6 +182,7 @@ impl Controller for Pursuit {
             command: Command { v, omega },
             path,
             status: "pursuit",
+            guard: None,
             solve: None,
         })
     }

@@ -18,10 +18,12 @@
 pub mod align;
 pub mod control;
 pub mod events;
+pub mod guard;
 
 pub use align::{EventWindow, PoseHistory, WindowQueue};
 pub use control::{Command, ControlOutput, Controller, NmpcController, Pursuit};
 pub use events::{EventParams, PacketDetector};
+pub use guard::{GuardOutcome, GuardParams};
 
 use crate::lidar::{self, CloudError, Cluster, FilterStats, KeptPoint, LidarDetector, LidarParams};
 use crate::ros::{EventPacket, PointCloud2};
@@ -116,6 +118,9 @@ pub struct FusionParams {
     /// command is a stop: the autopilot link is the usual cause, and the bridge stops
     /// commanding on its own heartbeat timeout later.
     pub pose_timeout_us: TimeUs,
+    /// The raw-cloud guard: every LiDAR return in the planned path's corridor clamps
+    /// the speed so that the robot stops the standoff short of it.
+    pub guard: GuardParams,
 }
 
 impl Default for FusionParams {
@@ -132,6 +137,7 @@ impl Default for FusionParams {
             align_tolerance_us: 100_000,
             lidar_silence_us: 300_000,
             pose_timeout_us: 500_000,
+            guard: GuardParams::default(),
         }
     }
 }
@@ -244,6 +250,7 @@ struct PendingScan {
     t_us: TimeUs,
     stats: FilterStats,
     kept: Vec<KeptPoint>,
+    obstacles: guard::Obstacles,
 }
 
 /// Time spent per stage of the node. Diagnostics only: measured with the monotonic
@@ -297,6 +304,7 @@ pub struct FusionNode<E, C> {
     stats: NodeStats,
     times: StageTimes,
     spare: Vec<Vec<KeptPoint>>,
+    guard: guard::Guard,
 }
 
 impl<E: EventSource, C: Controller> FusionNode<E, C> {
@@ -309,6 +317,7 @@ impl<E: EventSource, C: Controller> FusionNode<E, C> {
         }
         Ok(Self {
             tracker: Tracker::new(params.tracker()).map_err(FusionError::Params)?,
+            guard: guard::Guard::new(params.guard).map_err(FusionError::Params)?,
             detector: LidarDetector::new(params.lidar.clone()),
             params,
             events,
@@ -383,7 +392,8 @@ impl<E: EventSource, C: Controller> FusionNode<E, C> {
                 }
                 let mut kept = self.spare.pop().unwrap_or_default();
                 let t0 = std::time::Instant::now();
-                let stats = self.filter(cloud, &mut kept);
+                let mut obstacles = guard::Obstacles::default();
+                let stats = self.filter(cloud, &mut kept, &mut obstacles);
                 self.times.lidar_filter += t0.elapsed();
                 let stats = stats.map_err(|source| FusionError::Cloud { t_us: t, source })?;
                 self.last_scan_us = Some(t);
@@ -391,6 +401,7 @@ impl<E: EventSource, C: Controller> FusionNode<E, C> {
                     t_us: t,
                     stats,
                     kept,
+                    obstacles,
                 });
             }
         }
@@ -416,10 +427,14 @@ impl<E: EventSource, C: Controller> FusionNode<E, C> {
         &mut self,
         cloud: &PointCloud2<'_>,
         kept: &mut Vec<KeptPoint>,
+        obstacles: &mut guard::Obstacles,
     ) -> Result<FilterStats, CloudError> {
         let layout = lidar::CloudLayout::of(cloud, self.params.lidar.filter.field.name())?;
         let (stats, _) =
             lidar::filter::filter(&layout, &cloud.data, &self.params.lidar.filter, kept);
+        let standoff = self.params.reference.standoff;
+        self.guard
+            .collect(&layout, &cloud.data, &self.params.rig, standoff, obstacles);
         Ok(stats)
     }
 
@@ -552,8 +567,21 @@ impl<E: EventSource, C: Controller> FusionNode<E, C> {
             self.controller.set_applied(stop.command);
             Ok(stop)
         } else {
-            self.controller.control(t_us, &pose, &d.reference)
+            if let Some(s) = scan {
+                self.guard.take_scan(t_us, &pose, &s.obstacles);
+            }
+            let tracked = d.track.map(|t| t.position);
+            let standoff = self.params.reference.standoff;
+            self.controller
+                .control(t_us, &pose, &d.reference)
+                .map(|c| self.guard.apply(t_us, &pose, tracked, standoff, c))
         };
+        if let Ok(c) = &control
+            && c.guard.is_some_and(|g| g.clamped)
+        {
+            // The rate limits continue from the clamped speed actually sent.
+            self.controller.set_applied(c.command);
+        }
         self.times.control += t1.elapsed();
         let control = control.map_err(core("controller"))?;
         let tr = self.tracker.track();
