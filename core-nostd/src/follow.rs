@@ -33,7 +33,7 @@ use crate::frames::{SensorRig, bearing_to, robot_to_world};
 use crate::nmpc::{Nmpc, NmpcParams, Solution, Target, Twist};
 use crate::pairing::{Angle2, CAPACITY, Pairer, Pairing};
 use crate::reference::{
-    Case, Observation, PersonEstimate, Reference, ReferenceLogic, ReferenceParams,
+    Case, Observation, PersonEstimate, Reference, ReferenceLogic, ReferenceParams, reanchored_pose,
 };
 use crate::track::{Track, TrackParams, UpdateOutcome};
 use crate::types::{ImageCentroid, LidarCentroid, Point2, Point3, Pose2, TimeUs, wrap_angle};
@@ -108,8 +108,8 @@ pub struct Decision {
     /// The reference of this cycle.
     pub reference: Reference,
     /// Whether this cycle's pose jumped farther from the last one than the robot can
-    /// move (an odometry reset or relocalisation): all world-frame state was reset
-    /// before the cycle ([`Tracker::reset`]).
+    /// move (an odometry reset or relocalisation): the track was dropped and every
+    /// world-frame memory moved with the frame before the cycle.
     pub odometry_jump: bool,
 }
 
@@ -283,6 +283,30 @@ impl Tracker {
         self.last_pose = None;
     }
 
+    /// After an odometry jump (the robot was at `from` just before, is at `to` now,
+    /// and did not move; its world frame did): the track is dropped, its last
+    /// estimate kept as the lost person, and every world-frame memory (lost person,
+    /// distractors, latched hold pose) moved with the frame, so re-acquisition stays
+    /// near the person and off the remembered signs.
+    fn reanchor(&mut self, from: &Pose2, to: &Pose2, t_us: TimeUs) {
+        if let Some(e) = self.track.estimate() {
+            self.lost = Some((e, t_us));
+        }
+        self.track.clear();
+        let map = |p: Point2| reanchored_pose(&Pose2::new(p.x, p.y, 0.0), from, to).position();
+        let (s, c) = libm::sincosf(wrap_angle(to.yaw - from.yaw));
+        let rot = |v: Point2| Point2::new(c * v.x - s * v.y, s * v.x + c * v.y);
+        for d in self.distractors.iter_mut() {
+            d.position = map(d.position);
+        }
+        if let Some((e, _)) = self.lost.as_mut() {
+            e.position = map(e.position);
+            e.last_ranged = map(e.last_ranged);
+            e.velocity = rot(e.velocity);
+        }
+        self.logic.reanchor(from, to);
+    }
+
     /// The person lost last, and how long their range has been unknown by `t_us`
     /// (seconds), within [`REACQUIRE_WINDOW_US`] of the loss.
     fn lost_unranged(&self, t_us: TimeUs) -> Option<(PersonEstimate, f32)> {
@@ -348,10 +372,14 @@ impl Tracker {
         let odometry_jump = self
             .last_pose
             .is_some_and(|(t0, p0)| odometry_jumped(&p0, pose, t_us.saturating_sub(t0)));
-        if odometry_jump {
-            self.reset();
+        if let (true, Some((_, before))) = (odometry_jump, self.last_pose) {
+            self.reanchor(&before, pose, t_us);
         }
-        self.last_pose = Some((t_us, *pose));
+        // Kept from when the pose last changed: a pose held while odometry was stale
+        // may then move as far as the robot could have driven meanwhile.
+        if self.last_pose.is_none_or(|(_, p0)| p0 != *pose) {
+            self.last_pose = Some((t_us, *pose));
+        }
         let rig = self.params.rig;
         let mut event_bearings: Vec<f32, CAPACITY> = Vec::new();
         let mut event_angles: Vec<Angle2, CAPACITY> = Vec::new();
@@ -1301,12 +1329,39 @@ mod tests {
         t += 100_000;
         // The odometry moves 0.5 m and 5 degrees in one cycle: the world frame moved.
         let jumped = Pose2::new(0.62, 0.0, 0.11);
+        let sign_before = f.tracker().distractors()[0].position;
         let out = f.step(t, &jumped, &[], &[]);
         assert!(out.decision.odometry_jump);
         assert!(out.fault.is_none());
-        assert!(f.tracker().distractors().is_empty());
-        assert!(f.tracker().track().estimate().is_none());
+        assert!(
+            f.tracker().track().estimate().is_none(),
+            "the track is dropped"
+        );
+        // The remembered sign moved with the frame: it stays where the robot sees it.
+        let seen_before = world_to_robot(sign_before, &driven);
+        let seen_after = world_to_robot(f.tracker().distractors()[0].position, &jumped);
+        assert!(
+            seen_before.distance(seen_after) < 1e-4,
+            "{seen_before:?} {seen_after:?}"
+        );
+        // The person is re-acquired where they were, relative to the robot, and the
+        // sign is not taken for them.
+        t += 100_000;
+        let person = robot_to_world(Point3::new(3.0 - 0.12, -0.4, 1.2 - 0.5), &jumped);
+        let (pe, pl) = see(&p, &jumped, Point3::new(person.x, person.y, 1.2));
+        let s_w = robot_to_world(Point3::new(seen_after.x, seen_after.y, 0.0), &jumped);
+        let (se, sl) = see(&p, &jumped, Point3::new(s_w.x, s_w.y, 1.6));
+        let out = f.step(t, &jumped, &[se, pe], &[sl, pl]);
+        assert_eq!(out.decision.chosen.map(|c| c.clusters[0]), Some(1));
         assert!(odometry_jumped(&driven, &jumped, 100_000));
         assert!(!odometry_jumped(&pose, &jumped, 1_000_000));
+        // A pose held for 2 s (stale odometry) that then moves 1 m is no jump.
+        t += 100_000;
+        for _ in 0..20 {
+            assert!(!f.step(t, &jumped, &[], &[]).decision.odometry_jump);
+            t += 100_000;
+        }
+        let on = Pose2::new(jumped.x + 1.0, 0.0, jumped.yaw);
+        assert!(!f.step(t, &on, &[], &[]).decision.odometry_jump);
     }
 }

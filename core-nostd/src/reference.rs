@@ -14,7 +14,7 @@
 //! | neither | follow the track's prediction while it coasts, then hold the pose where the person was lost |
 
 use crate::error::{CoreError, finite};
-use crate::frames::bearing_to;
+use crate::frames::{bearing_to, robot_to_world, world_to_robot};
 use crate::types::{Point2, Point3, Pose2, wrap_angle};
 
 /// What the sensors delivered about the person this cycle, in the world frame.
@@ -223,6 +223,14 @@ impl ReferenceLogic {
         self.hold = None;
     }
 
+    /// Moves the latched hold pose with the world frame: the robot, at `from` before
+    /// an odometry jump, is at `to` after it without having moved.
+    pub fn reanchor(&mut self, from: &Pose2, to: &Pose2) {
+        if let Some(h) = self.hold.as_mut() {
+            *h = reanchored_pose(h, from, to);
+        }
+    }
+
     /// The reference for this cycle, from the robot pose, this cycle's observation
     /// and the track's estimate of the person (if it has one).
     pub fn update(
@@ -345,6 +353,14 @@ impl ReferenceLogic {
         self.hold = None;
         Ok(reference)
     }
+}
+
+/// `p` carried along by the rigid motion of the world frame that takes `from` onto
+/// `to` (an odometry jump: the robot stayed, its world frame moved).
+pub fn reanchored_pose(p: &Pose2, from: &Pose2, to: &Pose2) -> Pose2 {
+    let r = world_to_robot(p.position(), from);
+    let w = robot_to_world(Point3::new(r.x, r.y, 0.0), to);
+    Pose2::new(w.x, w.y, wrap_angle(p.yaw + to.yaw - from.yaw))
 }
 
 fn check_point(p: Point3, what: &'static str) -> Result<(), CoreError> {

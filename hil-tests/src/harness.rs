@@ -783,6 +783,9 @@ fn run_with(
     let mut encoder = Encoder::new();
     let mut seq = 0u64;
     let mut last_fix: Option<(u64, Pose2)> = None;
+    // The twist the odometry measured last: what the wheels do while the autopilot,
+    // not our setpoints, drives them.
+    let mut measured = Command::default();
     let mut cycles: Vec<CycleOutput> = Vec::new();
     let mut offboard_ticks = 0u64;
     let mut min_wall = f64::INFINITY;
@@ -900,14 +903,19 @@ fn run_with(
             );
             outbox.push(((fix.at_us + EPOCH_US) * 1000, Msg::Odom(msg.encode())));
             last_fix = Some((fix.at_us, fix.pose));
+            measured = Command {
+                v: v as f32,
+                omega: w as f32,
+            };
         }
         // 2. The vehicle.
         if stages.time("vehicle", || plant.advance(t_us)) {
             offboard_ticks += 1;
         } else {
-            // The autopilot holds the robot (no offboard, link lost): the wheels get
-            // zero, and the controller's rate limits must start from there.
-            node.set_applied_command(Command::default());
+            // The autopilot holds the robot (no offboard, link lost): our setpoints are
+            // not applied, and the controller's rate limits must start from what the
+            // wheels do (the measured twist: zero once the hold has stopped them).
+            node.set_applied_command(measured);
         }
         let (robot_now, robot_yaw, _) = plant.truth();
         min_wall = min_wall.min(mine.wall_clearance(robot_now));
