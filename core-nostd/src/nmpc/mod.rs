@@ -746,8 +746,27 @@ impl<T: RealField + Copy, const N: usize> Nmpc<T, N> {
             cst(u_prev.omega.clamp(-p.omega_max, p.omega_max)),
         );
         let z0 = StateVec::<T>::new(T::zero(), T::zero(), cst(pose.yaw), a0[0], a0[1]);
-        let standoff: T = cst(target.standoff);
-        let has_person = target.person.is_some();
+        self.load_target(pose, target);
+        let cold = self.start_plan(&a0);
+        self.z0 = z0;
+        self.a0 = a0;
+        self.has_person = target.person.is_some();
+        self.radius = cst::<T>(target.standoff) + cst(p.standoff_margin);
+        self.penalty = cst(p.standoff_penalty);
+        self.make_admissible(&a0);
+        self.rollout(&z0);
+
+        let (status, sqp_iterations, qp_iterations) = self.iterate(cold);
+        if status != SolveStatus::NumericalError {
+            self.warm = Some(self.ubar);
+        }
+        Ok(self.solution(origin, status, sqp_iterations, qp_iterations))
+    }
+
+    /// Fills the horizon's goal and person positions, relative to the robot's position.
+    fn load_target(&mut self, pose: &Pose2, target: &Target) {
+        let p = self.params;
+        let origin = pose.position();
         let goal_yaw = pose.yaw + wrap_angle(target.goal.yaw - pose.yaw);
         let gv = match (&target.person, p.goal_follows_person) {
             _ if target.goal_fixed => Point2::default(),
@@ -764,67 +783,57 @@ impl<T: RealField + Copy, const N: usize> Nmpc<T, N> {
                 self.person[k] = SVector::<T, 2>::new(cst(o.x), cst(o.y));
             }
         }
-        // Warm start: the previous plan shifted by one step, or hold the last command.
-        let cold = self.warm.is_none();
+    }
+
+    /// The first iterate: the previous plan shifted by one step (warm), or the last
+    /// command `a0` held (cold). Returns whether the start is cold.
+    fn start_plan(&mut self, a0: &InputVec<T>) -> bool {
         match &self.warm {
             Some(w) => {
                 for k in 0..N {
                     self.ubar[k] = w[(k + 1).min(N - 1)];
                 }
                 self.admm.shift_multipliers();
+                false
             }
             None => {
-                self.ubar = [a0; N];
+                self.ubar = [*a0; N];
                 self.admm.reset_multipliers();
                 self.restoring = None;
+                true
             }
         }
-        self.z0 = z0;
-        self.a0 = a0;
-        self.has_person = has_person;
-        self.radius = standoff + cst(p.standoff_margin);
-        self.penalty = cst(p.standoff_penalty);
-        self.make_admissible(&a0);
-        self.rollout(&z0);
+    }
 
-        let (status, sqp_iterations, qp_iterations) = self.iterate(cold);
-        let cost = self.objective();
-        if status != SolveStatus::NumericalError {
-            self.warm = Some(self.ubar);
-        }
+    /// The current plan as a [`Solution`], back in the world frame (`origin` added).
+    fn solution(
+        &self,
+        origin: Point2,
+        status: SolveStatus,
+        sqp_iterations: u32,
+        qp_iterations: u32,
+    ) -> Solution<T, N> {
         let (min_distance, max_violation) = self.distances();
-        let ox: T = cst(origin.x);
-        let oy: T = cst(origin.y);
-        let mut inputs = [Twist {
-            v: T::zero(),
-            omega: T::zero(),
-        }; N];
-        let mut states = [PlanPose {
-            x: T::zero(),
-            y: T::zero(),
-            yaw: T::zero(),
-        }; N];
-        for k in 0..N {
-            inputs[k] = Twist {
-                v: self.ubar[k][0],
-                omega: self.ubar[k][1],
-            };
-            states[k] = PlanPose {
-                x: self.zbar[k][0] + ox,
-                y: self.zbar[k][1] + oy,
-                yaw: self.zbar[k][2],
-            };
-        }
-        Ok(Solution {
+        let (ox, oy): (T, T) = (cst(origin.x), cst(origin.y));
+        let inputs: [Twist<T>; N] = core::array::from_fn(|k| Twist {
+            v: self.ubar[k][0],
+            omega: self.ubar[k][1],
+        });
+        let states: [PlanPose<T>; N] = core::array::from_fn(|k| PlanPose {
+            x: self.zbar[k][0] + ox,
+            y: self.zbar[k][1] + oy,
+            yaw: self.zbar[k][2],
+        });
+        Solution {
             status,
             sqp_iterations,
             qp_iterations,
-            cost,
+            cost: self.objective(),
             min_distance,
             max_violation,
             command: inputs[0],
             inputs,
             states,
-        })
+        }
     }
 }
