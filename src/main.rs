@@ -46,6 +46,12 @@ enum Command {
     /// Open the live sensors of `[inputs]`: rates, losses, latency; `--record` a ROS 2 MCAP.
     #[command(subcommand)]
     Sensors(cmd::sensors::Command),
+    /// Follow the person on the robot: live inputs, the fusion node, the NMPC, the
+    /// autopilot link and the flight recorder; SIGINT/SIGTERM stop safely.
+    Run(cmd::run::Args),
+    /// Complete a recording cut short by a crash (`NAME.mcap.part`): every message of
+    /// its completed chunks into a whole MCAP file.
+    Recover(cmd::run::RecoverArgs),
 }
 
 fn main() -> ExitCode {
@@ -66,6 +72,8 @@ fn main() -> ExitCode {
             Command::Config(c) => cmd::config::run(c, &cfg),
             Command::Mavlink(c) => cmd::mavlink::run(c, &cfg),
             Command::Sensors(c) => cmd::sensors::run(c, &cfg),
+            Command::Run(a) => cmd::run::run(a, &cfg),
+            Command::Recover(a) => cmd::run::recover_cmd(a),
         });
     // Exit codes: docs/cli.md.
     output::exit(result)

@@ -202,6 +202,19 @@ impl Bridge {
         Ok(sent)
     }
 
+    /// Sends one message the caller built (e.g. [`Link::hold_command`]), counted like the
+    /// link's own. Returns whether the frame left.
+    pub fn send_message(&mut self, message: &MavMessage) -> io::Result<bool> {
+        let frame = self.codec.encode(self.now_us(), message);
+        let sent = self.transport.send(frame.as_bytes())?;
+        if sent {
+            *self.tx_counts.entry(message.message_name()).or_default() += 1;
+        } else {
+            self.unsent += 1;
+        }
+        Ok(sent)
+    }
+
     /// Runs [`Bridge::step`] until `duration` has passed, in turns of at most 5 ms, handing
     /// each event to `on_event`.
     pub fn run_for(

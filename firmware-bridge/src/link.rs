@@ -1095,6 +1095,48 @@ impl Link {
         })
     }
 
+    /// `MAV_CMD_DO_SET_MODE` to the firmware's Hold (PX4 AUTO.LOITER, ArduPilot HOLD):
+    /// what a companion sends when it stops driving. Built here so the ids and mode
+    /// numbers are the link's; the caller sends it (`Bridge::send_message`) and
+    /// confirms it from the heartbeat.
+    pub fn hold_command(&self) -> MavMessage {
+        let (p2, p3) = self.cfg.profile.kind.hold_mode_params();
+        self.command_long(
+            MavCmd::MAV_CMD_DO_SET_MODE,
+            f32::from(MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits()),
+            p2,
+            p3,
+        )
+    }
+
+    /// `MAV_CMD_COMPONENT_ARM_DISARM` with param1 = 0 (disarm, not forced).
+    pub fn disarm_command(&self) -> MavMessage {
+        self.command_long(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 0.0, 0.0)
+    }
+
+    /// Makes the next [`Link::poll`] send the setpoint now instead of at its period's
+    /// tick, so a fresh command leaves at once (the stream's period stays the upper
+    /// bound between setpoints).
+    pub fn setpoint_due_now(&mut self) {
+        self.next_setpoint = 0;
+    }
+
+    fn command_long(&self, command: MavCmd, p1: f32, p2: f32, p3: f32) -> MavMessage {
+        MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            param1: p1,
+            param2: p2,
+            param3: p3,
+            param4: 0.0,
+            param5: 0.0,
+            param6: 0.0,
+            param7: 0.0,
+            command,
+            target_system: self.cfg.autopilot_system_id,
+            target_component: self.cfg.autopilot_component_id,
+            confirmation: 0,
+        })
+    }
+
     /// Our HEARTBEAT, every field explicit (the crate's bitflag defaults are traps).
     pub fn heartbeat_message() -> MavMessage {
         MavMessage::HEARTBEAT(HEARTBEAT_DATA {

@@ -129,6 +129,18 @@ impl AutopilotKind {
         }
     }
 
+    /// `MAV_CMD_DO_SET_MODE` param2 and param3 for the firmware's Hold (PX4 AUTO.LOITER,
+    /// ArduPilot Rover HOLD 4): where `subtrack run` leaves the robot when it stops.
+    pub fn hold_mode_params(self) -> (f32, f32) {
+        match self {
+            Self::Px4Rover => (
+                f32::from(crate::px4::MAIN_MODE_AUTO),
+                f32::from(crate::px4::SUB_MODE_AUTO_LOITER),
+            ),
+            Self::ArduPilotRover => (ARDUPILOT_ROVER_HOLD as f32, 0.0),
+        }
+    }
+
     /// True when a HEARTBEAT `custom_mode` is the mode the link drives in.
     pub fn in_drive_mode(self, custom_mode: u32) -> bool {
         match self {

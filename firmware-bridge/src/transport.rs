@@ -188,7 +188,9 @@ impl Transport for Udp {
                 }
                 Ok(n)
             }
-            Err(e) if timed_out(&e) => Ok(0),
+            // A signal (SIGINT/SIGTERM caught by a flag handler) interrupting the wait is
+            // not an error: nothing was received, the caller's loop sees its flag.
+            Err(e) if timed_out(&e) || e.kind() == io::ErrorKind::Interrupted => Ok(0),
             // An ICMP "port unreachable" from an earlier send (peer not up yet) is not a
             // reason to stop; report nothing received.
             Err(e) if e.kind() == io::ErrorKind::ConnectionRefused => Ok(0),

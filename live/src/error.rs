@@ -43,4 +43,15 @@ pub enum LiveError {
     /// Inputs that never delivered a message.
     #[error("no message from {}", .0.join(", "))]
     Missing(Vec<String>),
+    /// The run's configuration was refused (node, controller, autopilot endpoint).
+    #[error("configuration: {0}")]
+    Config(String),
+    /// The autopilot link failed (an I/O error other than a timeout).
+    #[error("autopilot link {endpoint}: {reason}")]
+    Link {
+        /// The endpoint.
+        endpoint: String,
+        /// What failed.
+        reason: String,
+    },
 }

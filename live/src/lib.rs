@@ -6,6 +6,8 @@ mod error;
 pub mod input;
 pub mod listen;
 pub mod ouster;
+pub mod recorder;
+pub mod run;
 pub mod stats;
 
 pub use error::LiveError;

@@ -94,7 +94,7 @@ impl fmt::Display for ListenReport {
     }
 }
 
-fn describe(s: &SourcePlan) -> String {
+pub(crate) fn describe(s: &SourcePlan) -> String {
     match s {
         SourcePlan::Ros2 { topic } => format!("ros2 {topic}"),
         SourcePlan::OusterUdp(o) => format!("ouster-udp {}:{}", o.address, o.lidar_port),
@@ -145,15 +145,19 @@ impl Recorder {
 }
 
 /// The running inputs: their threads and the channel they report on.
-struct Running {
-    node: Option<DdsNode>,
+pub(crate) struct Running {
+    pub(crate) node: Option<DdsNode>,
     threads: Vec<JoinHandle<()>>,
     stop: Arc<AtomicBool>,
-    rx: Receiver<Event>,
-    opened: Vec<bool>,
+    pub(crate) rx: Receiver<Event>,
+    pub(crate) opened: Vec<bool>,
 }
 
-fn start(cfg: &RobotConfig, plans: &[InputPlan], env: Option<&str>) -> Result<Running, LiveError> {
+pub(crate) fn start(
+    cfg: &RobotConfig,
+    plans: &[InputPlan],
+    env: Option<&str>,
+) -> Result<Running, LiveError> {
     let wants_dds = plans
         .iter()
         .any(|p| matches!(p.source, SourcePlan::Ros2 { .. }));
@@ -207,7 +211,7 @@ fn spawn_input(
 }
 
 impl Running {
-    fn stop(self) {
+    pub(crate) fn stop(self) {
         self.stop.store(true, Ordering::Relaxed);
         drop(self.rx);
         for t in self.threads {
@@ -216,7 +220,7 @@ impl Running {
     }
 
     /// Why `plan`'s input may be silent, from what discovery has seen.
-    fn hint(&self, plan: &InputPlan) -> String {
+    pub(crate) fn hint(&self, plan: &InputPlan) -> String {
         let (SourcePlan::Ros2 { topic }, Some(node)) = (&plan.source, &self.node) else {
             return String::new();
         };

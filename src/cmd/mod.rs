@@ -7,5 +7,6 @@ pub mod lidar;
 pub mod mavlink;
 pub mod nmpc;
 pub mod replay;
+pub mod run;
 pub mod sensors;
 pub mod sim;

@@ -1,0 +1,743 @@
+//! `subtrack run`: the follower on the robot. Live inputs → the fusion node replay and
+//! simulation use → the autopilot link, with a flight recorder.
+//!
+//! Determinism: the node sees only the received messages and their times. Each message
+//! gets a log time (its host receive time, made strictly increasing) and is fed to the
+//! node exactly as `subtrack replay` feeds a recorded message with that log time (header
+//! stamp, else the log time), in the same order; the recording holds those messages
+//! with those log times. So replay of the recording runs the same cycles and computes the
+//! same commands, bit for bit. Wall-clock time is used only outside the node: for the
+//! link's timers, the input watchdog, the status line and the latency figures.
+//!
+//! Safe start: nothing is streamed to the autopilot until every input has delivered,
+//! the robot's pose is known (odometry) and the autopilot's heartbeat names the
+//! configured firmware. Safe stop (interrupt, duration): zero setpoints for
+//! [`STOP_ZERO`], then Hold, then a disarm only if this run armed the vehicle.
+
+use crate::input::Event as InputEvent;
+use crate::listen::{Running, describe, start};
+use crate::recorder::{self, RecordOptions, Recorder};
+use crate::{InputPlan, LiveError, SourcePlan, plan};
+use std::io::Write;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use subtrack_bridge::VelocityCommand;
+use subtrack_bridge::bridge::Bridge;
+use subtrack_bridge::link::{Event as LinkEvent, LinkConfig, LinkState};
+use subtrack_bridge::transport::Endpoint;
+use subtrack_config::{OdometryInput, RobotConfig};
+use subtrack_core::{Pose2, TimeUs};
+use subtrack_perception::fusion::{CycleOutput, FusionNode, Input, NmpcController, PacketDetector};
+use subtrack_perception::replay::ReplayConfig;
+use subtrack_perception::ros::{EventPacket, Header, Odometry, PointCloud2, Pose, schemas};
+
+/// How long zero setpoints are sent when stopping.
+pub const STOP_ZERO: Duration = Duration::from_secs(1);
+/// How long the stop waits for the heartbeat to confirm Hold, and then the disarm.
+pub const STOP_CONFIRM: Duration = Duration::from_millis(1500);
+/// Output topic: the node's command of every cycle (`geometry_msgs/msg/TwistStamped`,
+/// stamped with the cycle time): what replay must reproduce.
+pub const TOPIC_CMD: &str = "/subtrack/run/cmd";
+/// Output topic: each command handed to the link, after the start gate and the input
+/// watchdog (`TwistStamped`, stamped with its log time).
+pub const TOPIC_SETPOINT: &str = "/subtrack/run/setpoint";
+/// Output topic: link events, one line each (`std_msgs/msg/String`).
+pub const TOPIC_LINK: &str = "/subtrack/run/link";
+/// Output topic: the health of the run once a second, JSON (`std_msgs/msg/String`).
+pub const TOPIC_HEALTH: &str = "/subtrack/health";
+/// Output topic: the latency summary written when the run ends, JSON.
+pub const TOPIC_SUMMARY: &str = "/subtrack/run/summary";
+
+/// What `run` needs, all decided by the caller (config, flags, environment).
+pub struct RunOptions {
+    /// Topics and the node's parameters: the mapping `subtrack replay` uses.
+    pub pipeline: ReplayConfig,
+    /// The NMPC.
+    pub nmpc: subtrack_core::nmpc::NmpcParams,
+    /// The autopilot link.
+    pub link: LinkConfig,
+    /// Where the autopilot is.
+    pub endpoint: Endpoint,
+    /// The flight recorder; `None` records nothing.
+    pub record: Option<RecordOptions>,
+    /// Stop after this long (tests, benches); `None`: until interrupted.
+    pub duration: Option<Duration>,
+    /// Set by SIGINT/SIGTERM: stop safely.
+    pub interrupt: Arc<AtomicBool>,
+    /// Draw the status line (a terminal).
+    pub status_line: bool,
+    /// `ROS_DOMAIN_ID`, if set.
+    pub ros_domain_env: Option<String>,
+}
+
+/// Latency from the last datum of a cycle to its setpoint leaving the socket.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Latency {
+    samples_us: Vec<u64>,
+}
+
+impl Latency {
+    /// Adds one figure, µs.
+    pub fn push(&mut self, us: u64) {
+        self.samples_us.push(us);
+    }
+    /// Figures so far.
+    pub fn count(&self) -> usize {
+        self.samples_us.len()
+    }
+    /// (p50, p99, max) in ms; `None` without figures.
+    pub fn summary_ms(&self) -> Option<(f64, f64, f64)> {
+        let mut v = self.samples_us.clone();
+        if v.is_empty() {
+            return None;
+        }
+        v.sort_unstable();
+        let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize] as f64 * 1e-3;
+        Some((at(0.5), at(0.99), at(1.0)))
+    }
+}
+
+impl std::fmt::Display for Latency {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self.summary_ms() {
+            Some((a, b, c)) => write!(
+                f,
+                "p50 {a:.2} ms, p99 {b:.2} ms, max {c:.2} ms over {} setpoints",
+                self.count()
+            ),
+            None => f.write_str("no setpoint sent"),
+        }
+    }
+}
+
+/// How the stop went.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct StopReport {
+    /// Zero setpoints sent during the stop.
+    pub zero_setpoints: u64,
+    /// Hold asked for (the link was streaming).
+    pub hold_requested: bool,
+    /// The heartbeat showed the robot out of the drive mode afterwards.
+    pub hold_confirmed: bool,
+    /// A disarm was sent (only when this run armed the vehicle).
+    pub disarm_sent: bool,
+}
+
+/// What a run did.
+#[derive(Debug, Clone, Default)]
+pub struct RunReport {
+    /// Messages per input, in plan order.
+    pub messages: Vec<(String, u64)>,
+    /// Fusion cycles.
+    pub cycles: u64,
+    /// Messages the node could not use.
+    pub faults: u64,
+    /// Whether the start conditions were met and setpoints streamed.
+    pub started: bool,
+    /// Times the input watchdog stopped the robot.
+    pub watchdog_stops: u64,
+    /// Latency figures.
+    pub latency: Latency,
+    /// The stop.
+    pub stop: StopReport,
+    /// Recording files written.
+    pub files: Vec<PathBuf>,
+}
+
+impl std::fmt::Display for RunReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        for (n, m) in &self.messages {
+            writeln!(f, "{n:<9} {m} messages")?;
+        }
+        writeln!(
+            f,
+            "{} cycles, {} unusable messages, {} watchdog stops; started: {}",
+            self.cycles, self.faults, self.watchdog_stops, self.started
+        )?;
+        writeln!(f, "latency: {}", self.latency)?;
+        let s = &self.stop;
+        writeln!(
+            f,
+            "stop: {} zero setpoints, hold requested {}, confirmed {}, disarm sent {}",
+            s.zero_setpoints, s.hold_requested, s.hold_confirmed, s.disarm_sent
+        )?;
+        for p in &self.files {
+            writeln!(f, "recorded {}", p.display())?;
+        }
+        Ok(())
+    }
+}
+
+fn wall_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
+}
+
+/// Which node input a plan feeds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Kind {
+    Cloud,
+    Events,
+    Odometry,
+}
+
+fn kind_of(p: &InputPlan) -> Kind {
+    match p.name {
+        "lidar" => Kind::Cloud,
+        "events" => Kind::Events,
+        _ => Kind::Odometry,
+    }
+}
+
+/// Stamp of a message in µs: the header stamp, or the log time when it is zero (the
+/// rule `subtrack replay` applies to recorded messages).
+fn stamp_us(header: &Header, log_time_ns: u64) -> TimeUs {
+    let s = header.stamp.as_micros();
+    if s == 0 { log_time_ns / 1_000 } else { s }
+}
+
+type Node = FusionNode<PacketDetector, NmpcController>;
+
+/// Decodes one message and pushes it into the node as replay does.
+fn feed(
+    node: &mut Node,
+    kind: Kind,
+    log_ns: u64,
+    cdr: &[u8],
+    out: &mut Vec<CycleOutput>,
+) -> Result<(), String> {
+    let r = match kind {
+        Kind::Events => {
+            let p = EventPacket::decode(cdr).map_err(|e| format!("EventPacket: {e}"))?;
+            node.push(Input::Events(stamp_us(&p.header, log_ns), &p), out)
+        }
+        Kind::Cloud => {
+            let c = PointCloud2::decode(cdr).map_err(|e| format!("PointCloud2: {e}"))?;
+            node.push(Input::Cloud(stamp_us(&c.header, log_ns), &c), out)
+        }
+        Kind::Odometry => {
+            let o = Odometry::decode(cdr).map_err(|e| format!("{}: {e}", schemas::ODOMETRY))?;
+            let p = &o.pose;
+            let pose = Pose2::new(p.position[0] as f32, p.position[1] as f32, p.yaw() as f32);
+            if !(pose.x.is_finite() && pose.y.is_finite() && pose.yaw.is_finite()) {
+                return Err(format!("{}: pose is not finite", schemas::ODOMETRY));
+            }
+            node.push(Input::Pose(stamp_us(&o.header, log_ns), pose), out)
+        }
+    };
+    r.map_err(|e| e.to_string())
+}
+
+/// The run in progress.
+struct Rt<'a> {
+    opts: &'a RunOptions,
+    plans: Vec<InputPlan>,
+    node: Node,
+    bridge: Bridge,
+    recorder: Option<Recorder>,
+    cycles: Vec<CycleOutput>,
+    report: RunReport,
+    last_log_ns: u64,
+    /// Per input: messages, and when the last came.
+    seen: Vec<(u64, Option<Instant>)>,
+    last_pose_at: Option<u64>,
+    started: bool,
+    /// Armed when the run first started streaming (`None` before): a disarm at the
+    /// stop only if this run armed it.
+    armed_at_start: Option<bool>,
+    held_by_watchdog: bool,
+    /// Receive time of the datum whose command waits for the next setpoint.
+    pending: Option<u64>,
+    setpoints_before: u64,
+    last_case: &'static str,
+    t0: Instant,
+}
+
+impl Rt<'_> {
+    fn log_time(&mut self, receive_ns: u64) -> u64 {
+        let t = receive_ns.max(self.last_log_ns + 1);
+        self.last_log_ns = t;
+        t
+    }
+
+    fn record_output(
+        &mut self,
+        topic: &str,
+        schema: &str,
+        t_ns: u64,
+        cdr: &[u8],
+    ) -> Result<(), LiveError> {
+        match self.recorder.as_mut() {
+            Some(r) => r.output(topic, schema, t_ns, cdr),
+            None => Ok(()),
+        }
+    }
+
+    /// One received message: recorded, fed, its cycles' commands handed on.
+    fn message(&mut self, input: usize, cdr: &[u8], receive_ns: u64) -> Result<(), LiveError> {
+        let log_ns = self.log_time(receive_ns);
+        let p = &self.plans[input];
+        let (topic, schema, kind) = (
+            p.topic.clone(),
+            crate::input::schema_of(p.ros_type),
+            kind_of(p),
+        );
+        self.seen[input].0 += 1;
+        self.seen[input].1 = Some(Instant::now());
+        if let Some(r) = self.recorder.as_mut() {
+            r.input(&topic, schema, log_ns, cdr)?;
+        }
+        if let Err(e) = feed(&mut self.node, kind, log_ns, cdr, &mut self.cycles) {
+            self.report.faults += 1;
+            let line = format!("unusable {topic} message: {e}");
+            self.record_output(
+                TOPIC_LINK,
+                recorder::STRING,
+                log_ns,
+                &recorder::string_msg(&line),
+            )?;
+        }
+        self.take_cycles(log_ns, Some(receive_ns))
+    }
+
+    /// Records each new cycle's command and, once started, hands the last to the link.
+    fn take_cycles(&mut self, log_ns: u64, receive_ns: Option<u64>) -> Result<(), LiveError> {
+        let cycles = std::mem::take(&mut self.cycles);
+        let frame = self.opts.pipeline.robot_frame.clone();
+        for c in &cycles {
+            self.report.cycles += 1;
+            self.last_case = c.reference.case.name();
+            let cmd = c.control.command;
+            let msg = recorder::twist_stamped(c.t_us * 1_000, &frame, cmd.v, cmd.omega);
+            self.record_output(TOPIC_CMD, recorder::TWIST_STAMPED, log_ns, &msg)?;
+        }
+        if let Some(c) = cycles.last()
+            && self.started
+            && !self.held_by_watchdog
+        {
+            let cmd = c.control.command;
+            self.send(
+                VelocityCommand {
+                    v: cmd.v,
+                    omega: cmd.omega,
+                },
+                log_ns,
+            )?;
+            self.pending = receive_ns;
+        }
+        self.cycles = cycles;
+        self.cycles.clear();
+        Ok(())
+    }
+
+    /// Hands a command to the link, to leave at the next step; recorded.
+    fn send(&mut self, cmd: VelocityCommand, log_ns: u64) -> Result<(), LiveError> {
+        let t = self.bridge.now_us();
+        let link = self.bridge.link_mut();
+        link.set_velocity(cmd, t);
+        link.setpoint_due_now();
+        let frame = self.opts.pipeline.robot_frame.clone();
+        let msg = recorder::twist_stamped(log_ns, &frame, cmd.v, cmd.omega);
+        self.record_output(TOPIC_SETPOINT, recorder::TWIST_STAMPED, log_ns, &msg)
+    }
+
+    /// One turn of the link; link events recorded and printed.
+    fn step_link(&mut self, wait: Duration, status: &mut dyn Write) -> Result<(), LiveError> {
+        let events = self.bridge.step(wait).map_err(|e| LiveError::Link {
+            endpoint: format!("{:?}", self.opts.endpoint),
+            reason: e.to_string(),
+        })?;
+        let sent = self.bridge.link().stats().setpoints_sent;
+        if sent > self.setpoints_before
+            && let Some(r) = self.pending.take()
+        {
+            self.report
+                .latency
+                .push(wall_ns().saturating_sub(r) / 1_000);
+        }
+        self.setpoints_before = sent;
+        for e in events {
+            let line = e.to_string();
+            let _ = writeln!(
+                status,
+                "{}link: {line}",
+                if self.opts.status_line {
+                    "\r\x1b[K"
+                } else {
+                    ""
+                }
+            );
+            let t = self.log_time(wall_ns());
+            self.record_output(
+                TOPIC_LINK,
+                recorder::STRING,
+                t,
+                &recorder::string_msg(&line),
+            )?;
+            if matches!(e, LinkEvent::HeartbeatLost { .. }) {
+                // The link is Disconnected: streaming resumes after the start gate passes again.
+                self.started = false;
+            }
+        }
+        self.mavlink_odometry()
+    }
+
+    /// With `odometry = "mavlink"`, each new pose from the autopilot becomes an
+    /// Odometry message of the odometry input: recorded and fed like a received one.
+    fn mavlink_odometry(&mut self) -> Result<(), LiveError> {
+        let Some(i) = self
+            .plans
+            .iter()
+            .position(|p| matches!(p.source, SourcePlan::Mavlink))
+        else {
+            return Ok(());
+        };
+        let Some(fix) = self.bridge.link().pose() else {
+            return Ok(());
+        };
+        if self.last_pose_at == Some(fix.at_us) {
+            return Ok(());
+        }
+        self.last_pose_at = Some(fix.at_us);
+        let now = wall_ns();
+        let header = Header::new(now, &self.opts.pipeline.world_frame);
+        let pose = Pose::planar(
+            f64::from(fix.pose.x),
+            f64::from(fix.pose.y),
+            f64::from(fix.pose.yaw),
+        );
+        let odom = Odometry::planar(header, &self.opts.pipeline.robot_frame, pose, 0.0, 0.0);
+        self.message(i, &odom.encode(), now)
+    }
+
+    /// What the start still waits for; empty when it may stream.
+    fn waiting_for(&self, opened: &[bool]) -> Vec<String> {
+        let mut w = Vec::new();
+        for (i, p) in self.plans.iter().enumerate() {
+            let counts = opened[i] || matches!(p.source, SourcePlan::Mavlink);
+            if counts && self.seen[i].0 == 0 {
+                w.push(format!("{} ({})", p.name, describe(&p.source)));
+            }
+        }
+        let link = self.bridge.link();
+        match link.state() {
+            LinkState::Disconnected => w.push(format!(
+                "the autopilot's heartbeat on {:?}",
+                self.opts.endpoint
+            )),
+            _ if !link.firmware_matches() => w.push(format!(
+                "an autopilot of kind {} (the heartbeat names another firmware)",
+                link.config().profile.kind.name()
+            )),
+            _ => {}
+        }
+        w
+    }
+
+    /// Starts streaming once nothing is waited for.
+    fn try_start(&mut self, opened: &[bool]) -> Result<(), LiveError> {
+        if self.started || !self.waiting_for(opened).is_empty() {
+            return Ok(());
+        }
+        let t = self.bridge.now_us();
+        let link = self.bridge.link_mut();
+        if link.state() == LinkState::Connected {
+            // Cannot fail: connected with the right firmware (checked just above).
+            let _ = link.start_streaming(t);
+        }
+        if link.state() == LinkState::Streaming {
+            let _ = link.request_offboard();
+        }
+        let armed = link.autopilot().is_some_and(|a| a.armed);
+        self.armed_at_start.get_or_insert(armed);
+        self.started = true;
+        self.report.started = true;
+        Ok(())
+    }
+
+    /// Stops the robot while an input is silent for longer than the perception timeout.
+    fn watchdog(&mut self, opened: &[bool]) -> Result<(), LiveError> {
+        let limit = Duration::from_micros(self.opts.link.perception_timeout_us);
+        let silent = self
+            .seen
+            .iter()
+            .enumerate()
+            .any(|(i, (_, at))| opened[i] && at.is_some_and(|a| a.elapsed() > limit));
+        if silent && !self.held_by_watchdog && self.started {
+            self.report.watchdog_stops += 1;
+            let t = self.log_time(wall_ns());
+            self.send(VelocityCommand::default(), t)?;
+        }
+        self.held_by_watchdog = silent;
+        Ok(())
+    }
+}
+
+impl Rt<'_> {
+    /// The status line's text: per-input rates, reference case, link, latency.
+    fn status_text(&self, rates: &[f64]) -> String {
+        let mut parts: Vec<String> = self
+            .plans
+            .iter()
+            .zip(rates)
+            .map(|(p, r)| format!("{} {r:.1} Hz", p.name))
+            .collect();
+        let link = self.bridge.link();
+        let (mode, armed) = link.autopilot().map_or(("-", false), |a| {
+            (link.config().profile.kind.mode_name(a.custom_mode), a.armed)
+        });
+        parts.push(format!("case {}", self.last_case));
+        parts.push(format!(
+            "link {:?} {mode}{}",
+            link.state(),
+            if armed { " ARMED" } else { "" }
+        ));
+        parts.push(match self.report.latency.summary_ms() {
+            Some((a, b, c)) => format!("lat {a:.1}/{b:.1}/{c:.1} ms"),
+            None => "lat -".into(),
+        });
+        parts.join(" | ")
+    }
+
+    /// The health message: the status as JSON.
+    fn health_json(&self, rates: &[f64]) -> String {
+        let link = self.bridge.link();
+        let lat = self.report.latency.summary_ms();
+        let inputs: Vec<String> = self
+            .plans
+            .iter()
+            .zip(rates)
+            .zip(&self.seen)
+            .map(|((p, r), (n, _))| {
+                format!(
+                    "{{\"name\":\"{}\",\"rate_hz\":{r:.2},\"messages\":{n}}}",
+                    p.name
+                )
+            })
+            .collect();
+        format!(
+            "{{\"inputs\":[{}],\"case\":\"{}\",\"link\":\"{:?}\",\"armed\":{},\"started\":{},\"watchdog_stop\":{},\"cycles\":{},\"latency_ms\":{}}}",
+            inputs.join(","),
+            self.last_case,
+            link.state(),
+            link.autopilot().is_some_and(|a| a.armed),
+            self.started,
+            self.held_by_watchdog,
+            self.report.cycles,
+            lat.map_or("null".into(), |(a, b, c)| format!(
+                "{{\"p50\":{a:.3},\"p99\":{b:.3},\"max\":{c:.3}}}"
+            ))
+        )
+    }
+
+    /// Zero setpoints for [`STOP_ZERO`], Hold, and a disarm if this run armed.
+    fn safe_stop(&mut self, status: &mut dyn Write) -> Result<(), LiveError> {
+        let streaming = matches!(
+            self.bridge.link().state(),
+            LinkState::Streaming | LinkState::Offboard
+        );
+        if streaming {
+            let before = self.bridge.link().stats().setpoints_sent;
+            let end = Instant::now() + STOP_ZERO;
+            while Instant::now() < end {
+                let t = self.bridge.now_us();
+                self.bridge
+                    .link_mut()
+                    .set_velocity(VelocityCommand::default(), t);
+                self.step_link(Duration::from_millis(5), status)?;
+            }
+            self.report.stop.zero_setpoints = self.bridge.link().stats().setpoints_sent - before;
+            self.report.stop.hold_requested = true;
+            let _ = self.bridge.link_mut().stop_streaming();
+            let hold = self.bridge.link().hold_command();
+            self.report.stop.hold_confirmed = self.confirm(&hold, status, |l| {
+                l.autopilot()
+                    .is_some_and(|a| !l.config().profile.kind.in_drive_mode(a.custom_mode))
+            })?;
+        }
+        let armed_now = self.bridge.link().autopilot().is_some_and(|a| a.armed);
+        if self.bridge.link().config().arm && self.armed_at_start == Some(false) && armed_now {
+            let disarm = self.bridge.link().disarm_command();
+            self.report.stop.disarm_sent = true;
+            self.confirm(&disarm, status, |l| l.autopilot().is_some_and(|a| !a.armed))?;
+        }
+        Ok(())
+    }
+
+    /// Sends `m` every 0.3 s until `done` holds or [`STOP_CONFIRM`] passes.
+    fn confirm(
+        &mut self,
+        m: &subtrack_bridge::common::MavMessage,
+        status: &mut dyn Write,
+        done: impl Fn(&subtrack_bridge::Link) -> bool,
+    ) -> Result<bool, LiveError> {
+        let end = Instant::now() + STOP_CONFIRM;
+        let mut next = Instant::now();
+        while Instant::now() < end {
+            if Instant::now() >= next {
+                // A failed send is retried at the next turn.
+                let _ = self.bridge.send_message(m);
+                next += Duration::from_millis(300);
+            }
+            self.step_link(Duration::from_millis(5), status)?;
+            if done(self.bridge.link()) {
+                return Ok(true);
+            }
+        }
+        Ok(false)
+    }
+}
+
+/// Runs the follower until `opts.interrupt` is set or `opts.duration` passes, then
+/// stops safely; returns what it did. `status` gets the waiting messages, link events
+/// and (on a terminal) the status line.
+pub fn run(
+    cfg: &RobotConfig,
+    opts: &RunOptions,
+    status: &mut dyn Write,
+) -> Result<RunReport, LiveError> {
+    let plans = plan(cfg);
+    let controller =
+        NmpcController::new(opts.nmpc).map_err(|e| LiveError::Config(format!("nmpc: {e}")))?;
+    let node = FusionNode::new(
+        opts.pipeline.fusion.clone(),
+        PacketDetector::new(opts.pipeline.events),
+        controller,
+    )
+    .map_err(|e| LiveError::Config(e.to_string()))?;
+    let bridge = Bridge::open(&opts.endpoint, opts.link)
+        .map_err(|e| LiveError::Config(format!("autopilot {:?}: {e}", opts.endpoint)))?;
+    let recorder = opts.record.clone().map(Recorder::create).transpose()?;
+    let running = start(cfg, &plans, opts.ros_domain_env.as_deref())?;
+    let mut rt = Rt {
+        opts,
+        seen: vec![(0, None); plans.len()],
+        plans,
+        node,
+        bridge,
+        recorder,
+        cycles: Vec::new(),
+        report: RunReport::default(),
+        last_log_ns: 0,
+        last_pose_at: None,
+        started: false,
+        armed_at_start: None,
+        held_by_watchdog: false,
+        pending: None,
+        setpoints_before: 0,
+        last_case: "-",
+        t0: Instant::now(),
+    };
+    if matches!(cfg.inputs.odometry, OdometryInput::Mavlink) {
+        let _ = writeln!(status, "odometry: from the autopilot's MAVLink pose");
+    }
+    let result = pump(&mut rt, &running, status);
+    let opened = running.opened.clone();
+    running.stop();
+    let stopped = rt.safe_stop(status);
+    // The pending scans and windows: their commands are recorded (replay runs them too).
+    let mut rest = Vec::new();
+    if rt.node.finish(&mut rest).is_err() {
+        rt.report.faults += 1;
+    }
+    rt.cycles = rest;
+    let t = rt.log_time(wall_ns());
+    rt.started = false;
+    rt.take_cycles(t, None)?;
+    if opts.status_line {
+        let _ = writeln!(status);
+    }
+    let summary = format!(
+        "{{\"latency_ms\":{},\"cycles\":{},\"seconds\":{:.3}}}",
+        rt.report
+            .latency
+            .summary_ms()
+            .map_or("null".into(), |(a, b, c)| format!(
+                "{{\"p50\":{a:.3},\"p99\":{b:.3},\"max\":{c:.3},\"count\":{}}}",
+                rt.report.latency.count()
+            )),
+        rt.report.cycles,
+        rt.t0.elapsed().as_secs_f64()
+    );
+    let t = rt.log_time(wall_ns());
+    rt.record_output(
+        TOPIC_SUMMARY,
+        recorder::STRING,
+        t,
+        &recorder::string_msg(&summary),
+    )?;
+    rt.report.messages = rt
+        .plans
+        .iter()
+        .zip(&rt.seen)
+        .zip(&opened)
+        .map(|((p, (n, _)), _)| (p.name.to_owned(), *n))
+        .collect();
+    if let Some(r) = rt.recorder.take() {
+        rt.report.files = r.finish()?;
+    }
+    result?;
+    stopped?;
+    Ok(rt.report)
+}
+
+/// The loop: inputs in, link turns, start gate, watchdog, status, until stopped.
+fn pump(rt: &mut Rt<'_>, running: &Running, status: &mut dyn Write) -> Result<(), LiveError> {
+    let start_at = Instant::now();
+    let mut next_tick = start_at + Duration::from_secs(1);
+    let mut window: Vec<u64> = vec![0; rt.plans.len()];
+    let mut last_wait = String::new();
+    loop {
+        if rt.opts.interrupt.load(Ordering::Relaxed)
+            || rt.opts.duration.is_some_and(|d| start_at.elapsed() >= d)
+        {
+            return Ok(());
+        }
+        for _ in 0..64 {
+            match running.rx.try_recv() {
+                Ok(InputEvent::Sample(s)) => {
+                    window[s.input] += 1;
+                    rt.message(s.input, &s.cdr, s.receive_time_ns)?;
+                }
+                Ok(InputEvent::Failed(i, reason)) => {
+                    let _ = writeln!(status, "input {} stopped: {reason}", rt.plans[i].name);
+                }
+                Err(_) => break,
+            }
+        }
+        rt.step_link(Duration::from_millis(1), status)?;
+        rt.try_start(&running.opened)?;
+        rt.watchdog(&running.opened)?;
+        if Instant::now() >= next_tick {
+            next_tick += Duration::from_secs(1);
+            let rates: Vec<f64> = window.iter().map(|&n| n as f64).collect();
+            window.iter_mut().for_each(|n| *n = 0);
+            if !rt.started {
+                let w = rt.waiting_for(&running.opened).join(", ");
+                if !w.is_empty() && w != last_wait {
+                    let _ = writeln!(
+                        status,
+                        "{}waiting for {w}",
+                        if rt.opts.status_line { "\r\x1b[K" } else { "" }
+                    );
+                    last_wait = w;
+                }
+            }
+            let health = rt.health_json(&rates);
+            let t = rt.log_time(wall_ns());
+            rt.record_output(
+                TOPIC_HEALTH,
+                recorder::STRING,
+                t,
+                &recorder::string_msg(&health),
+            )?;
+            if rt.opts.status_line {
+                let _ = write!(status, "\r\x1b[K{}", rt.status_text(&rates));
+                let _ = status.flush();
+            }
+        }
+    }
+}
