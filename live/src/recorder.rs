@@ -285,3 +285,137 @@ pub fn recover(input: &Path, output: &Path) -> Result<Recovered, LiveError> {
         damaged: reader.damage_count,
     })
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+mod tests {
+    use super::*;
+    use subtrack_perception::ros::schemas;
+
+    fn temp(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("subtrack-rec-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        d
+    }
+
+    fn messages(p: &Path) -> (Vec<(String, u64)>, bool) {
+        let f = File::open(p).unwrap();
+        let len = f.metadata().unwrap().len();
+        let mut r = LogReader::new(io::BufReader::new(f), len);
+        let mut v = Vec::new();
+        while let Some(m) = r.next_message().unwrap() {
+            v.push((m.channel.topic.clone(), m.log_time));
+        }
+        (v, r.stopped.is_none() && r.damage_count == 0)
+    }
+
+    /// 200 messages of 20 kB (incompressible), 10 ms apart: 4 MB over 2 s.
+    fn fill(r: &mut Recorder) {
+        let mut x = 0x9E37_79B9_7F4A_7C15u64;
+        for i in 0..200u64 {
+            let data: Vec<u8> = (0..20_000)
+                .map(|_| {
+                    x ^= x << 13;
+                    x ^= x >> 7;
+                    x ^= x << 17;
+                    x as u8
+                })
+                .collect();
+            let t = 1_000_000_000 + i * 10_000_000;
+            r.input("/odom", schemas::ODOMETRY, t, &data).unwrap();
+            r.output(
+                TOPIC,
+                TWIST_STAMPED,
+                t + 1,
+                &twist_stamped(t, "base_link", 0.5, -0.25),
+            )
+            .unwrap();
+        }
+    }
+    const TOPIC: &str = "/subtrack/run/cmd";
+
+    #[test]
+    fn files_rotate_by_size_and_time_and_each_is_complete() {
+        for (name, max_bytes, max_span_ns, at_least) in [
+            ("size", 1_000_000, u64::MAX, 3),
+            ("time", u64::MAX, 500_000_000, 4),
+        ] {
+            let dir = temp(name);
+            let mut r = Recorder::create(RecordOptions {
+                dir: dir.clone(),
+                prefix: "t".into(),
+                max_bytes,
+                max_span_ns,
+            })
+            .unwrap();
+            fill(&mut r);
+            let files = r.finish().unwrap();
+            assert!(files.len() >= at_least, "{name}: {} files", files.len());
+            let mut all = Vec::new();
+            for f in &files {
+                let (m, clean) = messages(f);
+                assert!(clean, "{} is not a clean MCAP", f.display());
+                if max_span_ns != u64::MAX {
+                    let span = m.last().unwrap().1 - m[0].1;
+                    assert!(
+                        span < max_span_ns + 20_000_000,
+                        "{} spans {span} ns",
+                        f.display()
+                    );
+                }
+                all.extend(m);
+            }
+            assert_eq!(all.len(), 400, "{name}: every message in exactly one file");
+            assert!(all.windows(2).all(|w| w[0].1 < w[1].1), "files in order");
+            let parts = std::fs::read_dir(&dir)
+                .unwrap()
+                .filter(|e| {
+                    e.as_ref()
+                        .unwrap()
+                        .path()
+                        .extension()
+                        .is_some_and(|x| x == "part")
+                })
+                .count();
+            assert_eq!(parts, 0, "no .part left");
+            let _ = std::fs::remove_dir_all(&dir);
+        }
+    }
+
+    #[test]
+    fn recover_saves_every_completed_chunk_of_a_cut_file() {
+        let dir = temp("cut");
+        let mut r = Recorder::create(RecordOptions {
+            dir: dir.clone(),
+            prefix: "t".into(),
+            max_bytes: u64::MAX,
+            max_span_ns: u64::MAX,
+        })
+        .unwrap();
+        fill(&mut r);
+        let whole = r.finish().unwrap().remove(0);
+        let (all, _) = messages(&whole);
+        // A crash: the footer, the summary and half of the last chunk never reached disk.
+        let bytes = std::fs::read(&whole).unwrap();
+        let cut = dir.join("cut.mcap.part");
+        std::fs::write(&cut, &bytes[..bytes.len() * 9 / 10]).unwrap();
+        let out = dir.join("cut.mcap");
+        let rec = recover(&cut, &out).unwrap();
+        let (saved, clean) = messages(&out);
+        assert!(clean, "the recovered file is a clean MCAP");
+        assert_eq!(rec.messages as usize, saved.len());
+        assert!(
+            saved.len() > all.len() / 2,
+            "{} of {} saved",
+            saved.len(),
+            all.len()
+        );
+        assert_eq!(
+            saved[..],
+            all[..saved.len()],
+            "a prefix of the recording, in order"
+        );
+        assert!(rec.stopped.is_some(), "the cut chunk is reported");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
