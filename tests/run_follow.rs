@@ -302,6 +302,26 @@ fn run_follows_stops_safely_records_and_replays_bit_for_bit() {
     let ap_b = autopilot(None);
     let run_a = start_run(ap_a.port, &rec_a);
     let mut run_b = start_run(ap_b.port, &rec_b);
+    // A monitor of /subtrack/health (reliable, as the run offers it), for the route.
+    let monitor = std::thread::spawn(|| {
+        let node = subtrack_dds::DdsNode::new(0).unwrap();
+        let mut sub = node
+            .subscribe(
+                "/subtrack/health",
+                "std_msgs/msg/String",
+                subtrack_dds::Qos::Reliable,
+            )
+            .unwrap();
+        let end = Instant::now() + Duration::from_secs_f64(LEN_S + 2.0);
+        let mut got = Vec::new();
+        while Instant::now() < end {
+            if let Ok(Some(m)) = sub.recv(Duration::from_millis(200)) {
+                let n = u32::from_le_bytes(m.cdr[4..8].try_into().unwrap()) as usize;
+                got.push(String::from_utf8_lossy(&m.cdr[8..8 + n - 1]).into_owned());
+            }
+        }
+        got
+    });
     let t_pub = publish(&msgs, PAUSE);
     // Sensor time 0 on the autopilot's clock.
     let offset = t_pub.duration_since(ap_a.t0).as_secs_f64();
@@ -328,6 +348,16 @@ fn run_follows_stops_safely_records_and_replays_bit_for_bit() {
         out_a.status
     );
     let _ = (ap_a.thread.join(), ap_b.thread.join());
+
+    // The health topic: the status as JSON, once a second, over DDS.
+    let health = monitor.join().unwrap();
+    assert!(health.len() >= 8, "{} health messages", health.len());
+    assert!(
+        health
+            .iter()
+            .any(|h| h.contains("\"started\":true") && h.contains("\"inputs\":[")),
+        "{health:?}"
+    );
 
     // Safe start: no setpoint before the sensors (they begin ~2 s after the start).
     let first_sp = log_a

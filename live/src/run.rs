@@ -254,6 +254,8 @@ struct Rt<'a> {
     setpoints_before: u64,
     last_case: &'static str,
     t0: Instant,
+    /// `/subtrack/health` over DDS, when the run has a DDS participant.
+    health: Option<subtrack_dds::RawPublisher>,
 }
 
 impl Rt<'_> {
@@ -630,6 +632,18 @@ pub fn run(
         setpoints_before: 0,
         last_case: "-",
         t0: Instant::now(),
+        health: None,
+    };
+    // Reliable, keep last 10: a monitor that subscribes late still gets the latest.
+    rt.health = match running.node.as_ref() {
+        Some(n) => Some(
+            n.publisher(TOPIC_HEALTH, recorder::STRING, subtrack_dds::Qos::Reliable)
+                .map_err(|source| LiveError::Dds {
+                    input: "health",
+                    source,
+                })?,
+        ),
+        None => None,
     };
     if matches!(cfg.inputs.odometry, OdometryInput::Mavlink) {
         let _ = writeln!(status, "odometry: from the autopilot's MAVLink pose");
@@ -726,14 +740,13 @@ fn pump(rt: &mut Rt<'_>, running: &Running, status: &mut dyn Write) -> Result<()
                     last_wait = w;
                 }
             }
-            let health = rt.health_json(&rates);
+            let health = recorder::string_msg(&rt.health_json(&rates));
             let t = rt.log_time(wall_ns());
-            rt.record_output(
-                TOPIC_HEALTH,
-                recorder::STRING,
-                t,
-                &recorder::string_msg(&health),
-            )?;
+            rt.record_output(TOPIC_HEALTH, recorder::STRING, t, &health)?;
+            if let Some(p) = rt.health.as_ref() {
+                // Best effort: a monitor's absence or a full queue never stops the run.
+                let _ = p.publish(&health, Some(t));
+            }
             if rt.opts.status_line {
                 let _ = write!(status, "\r\x1b[K{}", rt.status_text(&rates));
                 let _ = status.flush();
