@@ -361,6 +361,13 @@ impl Rt<'_> {
                 .push(wall_ns().saturating_sub(r) / 1_000);
         }
         self.setpoints_before = sent;
+        if !matches!(
+            self.bridge.link().state(),
+            LinkState::Streaming | LinkState::Offboard
+        ) {
+            // Nothing is streamed: a datum's command never leaves, it has no latency.
+            self.pending = None;
+        }
         for e in events {
             let line = e.to_string();
             let _ = writeln!(
