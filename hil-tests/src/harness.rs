@@ -1346,10 +1346,15 @@ fn checks(scn: &Scenario, m: &Metrics, truth: &[TruthSample], offboard_end: bool
                 m.standoff_violation_s, th.min_distance_m, th.max_violation_s, m.min_distance_m
             ),
         ),
+        // Only where the person came at the robot faster than it can reverse may the
+        // distance drop below the standoff; every other sample counts.
         check(
             "min distance",
-            m.min_distance_m >= th.min_distance_m || m.outrun_s > 0.0,
-            format!("{:.2} m (min {:.2} m)", m.min_distance_m, th.min_distance_m),
+            m.min_distance_admissible_m >= th.min_distance_m,
+            format!(
+                "{:.2} m while the robot could keep it (min {:.2} m); {:.2} m overall",
+                m.min_distance_admissible_m, th.min_distance_m, m.min_distance_m
+            ),
         ),
         check(
             "no NaN commands",

@@ -87,6 +87,9 @@ pub struct Metrics {
     /// Smallest distance while the person approached faster than the robot can back
     /// away, metres (infinite when never outrun).
     pub min_distance_outrun_m: f64,
+    /// Smallest distance at every other time, when keeping the standoff was the
+    /// robot's job, metres (infinite when always outrun).
+    pub min_distance_admissible_m: f64,
     /// RMS of (distance − following distance) while the person walks, metres.
     pub following_rms_m: f64,
     /// Mean robot–person distance while the person walks, metres.
@@ -161,6 +164,7 @@ pub fn compute(
     let mut person_d = 0.0;
     let mut min_d = f64::INFINITY;
     let mut min_out = f64::INFINITY;
+    let mut min_adm = f64::INFINITY;
     let (mut viol, mut outrun) = (0.0, 0.0);
     let (mut fe2, mut fsum, mut fn_) = (0.0, 0.0, 0u64);
     for w in truth.windows(2) {
@@ -175,6 +179,8 @@ pub fn compute(
         let outran = towards > p.reverse_speed;
         if outran {
             min_out = min_out.min(d);
+        } else {
+            min_adm = min_adm.min(d);
         }
         if d < p.standoff {
             if outran {
@@ -252,6 +258,7 @@ pub fn compute(
         standoff_violation_s: viol,
         outrun_s: outrun,
         min_distance_outrun_m: min_out,
+        min_distance_admissible_m: min_adm,
         following_rms_m: rms(fe2, fn_),
         following_mean_m: if fn_ > 0 { fsum / fn_ as f64 } else { 0.0 },
         recall,
@@ -412,6 +419,8 @@ mod tests {
         assert!((m.outrun_s - 0.2).abs() < 1e-9);
         assert!((m.min_distance_m - 1.0).abs() < 1e-9);
         assert!((m.min_distance_outrun_m - 1.0).abs() < 1e-9);
+        // Outrun once does not excuse the other samples: 1.4 m while admissible.
+        assert!((m.min_distance_admissible_m - 1.4).abs() < 1e-9);
         assert!((m.robot_distance_m).abs() < 1e-9);
         assert!((m.person_distance_m - 1.0).abs() < 1e-9);
     }

@@ -484,9 +484,9 @@ pub fn sweep(seed: u64) -> Scenario {
         route: r,
         lidar: ci_lidar(),
         faults,
+        // Recall and false targets are the requirement's, per run (the default); the
+        // shape checks stay off: a 15 m route with a stop has no steady following.
         thresholds: Thresholds {
-            min_recall: 0.0,
-            max_false_targets: u64::MAX,
             max_rmse_m: f64::INFINITY,
             max_following_mean_m: f64::INFINITY,
             min_progress: 0.0,
