@@ -73,7 +73,7 @@ fn main() -> ExitCode {
             Command::Mavlink(c) => cmd::mavlink::run(c, &cfg),
             Command::Sensors(c) => cmd::sensors::run(c, &cfg),
             Command::Run(a) => cmd::run::run(a, &cfg),
-            Command::Recover(a) => cmd::run::recover_cmd(a),
+            Command::Recover(a) => cmd::run::recover_cmd(a, cli.config.as_deref()),
         });
     // Exit codes: docs/cli.md.
     output::exit(result)

@@ -96,8 +96,14 @@ pub fn run(args: Args, cfg: &RobotConfig) -> Result<()> {
     Ok(())
 }
 
-/// Runs `subtrack recover`.
-pub fn recover_cmd(args: RecoverArgs) -> Result<()> {
+/// Runs `subtrack recover`. It reads no configuration: `--config` is refused by name.
+pub fn recover_cmd(args: RecoverArgs, config: Option<&std::path::Path>) -> Result<()> {
+    if let Some(c) = config {
+        return Err(crate::output::usage(format!(
+            "recover copies a recording as it is and reads no configuration; drop --config {}",
+            c.display()
+        )));
+    }
     let out = args.out.unwrap_or_else(|| {
         let s = args.input.to_string_lossy();
         match s.strip_suffix(".part") {
