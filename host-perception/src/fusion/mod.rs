@@ -339,6 +339,16 @@ impl<E: EventSource, C: Controller> FusionNode<E, C> {
         &self.params
     }
 
+    /// Replaces the sensor rig (a log's own transforms, known once its first cloud is
+    /// read); the tracker starts afresh with it.
+    pub fn set_rig(&mut self, rig: SensorRig) -> Result<(), FusionError> {
+        let mut params = self.params.clone();
+        params.rig = rig;
+        self.tracker = Tracker::new(params.tracker()).map_err(FusionError::Params)?;
+        self.params = params;
+        Ok(())
+    }
+
     /// What the node has done so far.
     pub fn stats(&self) -> NodeStats {
         self.stats

@@ -14,6 +14,7 @@ pub mod log;
 mod output;
 pub mod summary;
 pub mod synth;
+pub mod tf;
 pub mod writer;
 
 pub use detect::{ClusterLine, DetectSummary, ScanLine, detect_lidar};
@@ -54,6 +55,11 @@ pub struct ReplayConfig {
     pub events: crate::fusion::EventParams,
     /// Set (by a SIGINT handler, say) to stop reading; the output is finished as usual.
     pub interrupt: Interrupt,
+    /// Topic of the log's static transforms (`tf2_msgs/msg/TFMessage`); optional.
+    pub tf_static_topic: String,
+    /// The LiDAR's expected (channels, columns): a cloud of another height × width is
+    /// a warning (`None`: not checked).
+    pub lidar_layout: Option<(u32, u32)>,
     /// Also write every cycle's numbers as JSON here ([`summary`]; written beside it
     /// and renamed when complete).
     pub summary_json: Option<std::path::PathBuf>,
@@ -90,6 +96,8 @@ impl Default for ReplayConfig {
             events: crate::fusion::EventParams::default(),
             interrupt: Interrupt::default(),
             summary_json: None,
+            tf_static_topic: "/tf_static".into(),
+            lidar_layout: None,
         }
     }
 }
@@ -197,6 +205,12 @@ pub struct Summary {
     pub cases: [u64; 4],
     /// First and last message time in the log, µs.
     pub log_span_us: Option<(TimeUs, TimeUs)>,
+    /// Where the LiDAR was placed from: the clouds' frame and whether the log's
+    /// transforms or the configuration gave its mount.
+    pub lidar_frame: Option<(String, bool)>,
+    /// What a user should know about (frames disagreeing, a cloud layout unlike the
+    /// configuration's); the replay went on.
+    pub warnings: Vec<String>,
     /// Time per stage.
     pub times: StageTimes,
     /// Wall-clock time of the whole replay.
@@ -272,6 +286,17 @@ impl std::fmt::Display for Summary {
         }
         for t in &self.missing_topics {
             writeln!(f, "  {t}: MISSING (the pipeline ran on the other sensors)")?;
+        }
+        if let Some((frame, logged)) = &self.lidar_frame {
+            let from = if *logged {
+                "the log's /tf_static"
+            } else {
+                "the configuration's [lidar] mount"
+            };
+            writeln!(f, "clouds in `{frame}`, placed by {from}")?;
+        }
+        for w in &self.warnings {
+            writeln!(f, "WARNING: {w}")?;
         }
         if let Some(s) = &self.stopped {
             writeln!(
@@ -441,6 +466,9 @@ pub fn replay_with<R: Read + Seek, W: Write + Seek, E: EventSource, C: Controlle
     };
     let mut run = Run {
         json,
+        tf: tf::StaticTf::default(),
+        rig_resolved: false,
+        layout_warned: false,
         node: FusionNode::new(config.fusion.clone(), events, controller)?,
         writer: McapLogWriter::new(out, "")?,
         out_writer: output::OutputWriter::new(config),
@@ -521,7 +549,7 @@ fn topic_lists(summary: &mut Summary, config: &ReplayConfig) {
         &config.odom_topic,
     ];
     for t in summary.messages.keys() {
-        if !configured.iter().any(|c| c.as_str() == t) {
+        if !configured.iter().any(|c| c.as_str() == t) && *t != config.tf_static_topic {
             summary.ignored_topics.push(t.clone());
         }
     }
@@ -540,6 +568,9 @@ struct Run<'a, W: Write + Seek, E: EventSource, C: Controller> {
     summary: Summary,
     cycles: Vec<CycleOutput>,
     config: &'a ReplayConfig,
+    tf: tf::StaticTf,
+    rig_resolved: bool,
+    layout_warned: bool,
     json: Option<(
         &'a std::path::PathBuf,
         summary::SummaryWriter<std::io::BufWriter<crate::outfile::OutputFile>>,
@@ -586,6 +617,7 @@ impl<W: Write + Seek, E: EventSource, C: Controller> Run<'_, W, E, C> {
             &config.events_topic,
             &config.cloud_topic,
             &config.odom_topic,
+            &config.tf_static_topic,
         ];
         if !configured.iter().any(|t| t.as_str() == topic) {
             return Ok(());
@@ -641,9 +673,14 @@ impl<W: Write + Seek, E: EventSource, C: Controller> Run<'_, W, E, C> {
             );
             self.summary.times.fusion += tf.elapsed();
             r.map_err(input_err)
+        } else if topic == config.tf_static_topic && schema == schemas::TF_MESSAGE {
+            self.tf
+                .add_message(data)
+                .map_err(|e| format!("TFMessage: {e}"))
         } else if topic == config.cloud_topic && schema == schemas::POINT_CLOUD2 {
             let c = PointCloud2::decode(data).map_err(|e| format!("PointCloud2: {e}"))?;
             self.summary.times.decode += td.elapsed();
+            self.place_lidar(&c)?;
             let tf = Instant::now();
             let r = self.node.push(
                 Input::Cloud(stamp_us(&c.header, msg.log_time), &c),
@@ -677,6 +714,40 @@ impl<W: Write + Seek, E: EventSource, C: Controller> Run<'_, W, E, C> {
                 "schema `{schema}` is not what this topic should carry"
             ))
         }
+    }
+}
+
+impl<W: Write + Seek, E: EventSource, C: Controller> Run<'_, W, E, C> {
+    /// At the first cloud: places the LiDAR from the log's transforms to its frame (or
+    /// keeps the configuration's mount); checks every cloud's layout against the
+    /// configured LiDAR's, warning once.
+    fn place_lidar(&mut self, c: &PointCloud2<'_>) -> Result<(), String> {
+        let config = self.config;
+        if !self.rig_resolved {
+            self.rig_resolved = true;
+            let frame = c.header.frame_id.as_str();
+            let (rig, warnings) =
+                tf::resolve_rig(&config.fusion.rig, &self.tf, &config.robot_frame, frame);
+            let logged = self.tf.lookup(&config.robot_frame, frame).is_some();
+            self.summary.lidar_frame = Some((frame.to_owned(), logged));
+            self.summary.warnings.extend(warnings);
+            if logged {
+                self.node.set_rig(rig).map_err(|e| e.to_string())?;
+            }
+        }
+        if let Some((channels, columns)) = config.lidar_layout
+            && (c.height, c.width) != (channels, columns)
+            && !self.layout_warned
+        {
+            self.layout_warned = true;
+            self.summary.warnings.push(format!(
+                "the clouds on {} are {} rows × {} columns; [lidar] says channels = \
+                 {channels}, columns = {columns} (the event clusters are joined along the \
+                 configured column spacing)",
+                config.cloud_topic, c.height, c.width
+            ));
+        }
+        Ok(())
     }
 }
 

@@ -55,7 +55,22 @@ pub struct SceneParams {
     pub signs: Vec<Sign>,
     /// Write EVT 2.0 packets (`encoding` `evt2`) instead of EVT 3.0.
     pub evt2: bool,
+    /// The frame the clouds are written in.
+    pub lidar_frame: LidarFrame,
 }
+
+/// The frame of the clouds, as ouster-ros offers them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LidarFrame {
+    /// `os_sensor` (the housing; the rig's LiDAR mount), with no `/tf_static`.
+    OsSensor,
+    /// `os_lidar` (x towards the connector, 180° from `os_sensor`, origin
+    /// [`OS0_LIDAR_Z_M`] above it), with `/tf_static` (`base_link → os_sensor →
+    /// os_lidar`, `base_link → camera`) as ouster-ros and the camera driver publish it.
+    OsLidarWithTf,
+}
+
+pub use super::writer::OS0_LIDAR_Z_M;
 
 /// A retro-reflective sign: a vertical rectangle in the world.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -94,6 +109,7 @@ impl Default for SceneParams {
             ],
             // One ahead-left (in the camera's view) and one to the right (outside it).
             evt2: false,
+            lidar_frame: LidarFrame::OsSensor,
             signs: vec![
                 Sign {
                     centre: [8.5, 2.6],
@@ -111,6 +127,9 @@ impl Default for SceneParams {
         }
     }
 }
+
+/// The topic of the static transforms.
+pub const TF_STATIC_TOPIC: &str = "/tf_static";
 
 /// Height of the vest bands' lower and upper edges above the floor, m.
 pub const BANDS: [(f64, f64); 2] = [(1.10, 1.20), (1.35, 1.45)];
@@ -335,12 +354,15 @@ pub fn write_scene<W: Write + Seek>(
                 let rm = f64::from(range_mm) / 1000.0;
                 let (sl, cl) = az.sin_cos();
                 let dl = [ce * cl, ce * sl, se];
+                let xyz = match p.lidar_frame {
+                    LidarFrame::OsSensor => [rm * dl[0], rm * dl[1], rm * dl[2]],
+                    // os_lidar: rotated 180° about z, origin OS0_LIDAR_Z_M higher.
+                    LidarFrame::OsLidarWithTf => {
+                        [-rm * dl[0], -rm * dl[1], rm * dl[2] - OS0_LIDAR_Z_M]
+                    }
+                };
                 pts[(r * p.columns + c) as usize] = OusterPoint {
-                    xyz: [
-                        (rm * dl[0]) as f32,
-                        (rm * dl[1]) as f32,
-                        (rm * dl[2]) as f32,
-                    ],
+                    xyz: xyz.map(|v| v as f32),
                     intensity: (f64::from(refl) * 40.0 / rm.max(0.5)) as f32,
                     t: (frac * period * 1e9) as u32,
                     reflectivity: refl,
@@ -355,7 +377,13 @@ pub fn write_scene<W: Write + Seek>(
         }
         let t_scan_us = p.t0_us + k * p.scan_period_us;
         let cloud = PointCloud2 {
-            header: Header::new(t_scan_us * 1_000, "os_lidar"),
+            header: Header::new(
+                t_scan_us * 1_000,
+                match p.lidar_frame {
+                    LidarFrame::OsSensor => "os_sensor",
+                    LidarFrame::OsLidarWithTf => "os_lidar",
+                },
+            ),
             height: p.rings,
             width: p.columns,
             fields: ouster_fields(),
@@ -520,6 +548,17 @@ pub fn write_scene<W: Write + Seek>(
         t += 20_000;
     }
 
+    if p.lidar_frame == LidarFrame::OsLidarWithTf {
+        // Latched at the start of the recording, as `ros2 bag record` keeps it.
+        let tree = super::writer::FrameTree::new("odom", "base_link", *rig);
+        let tf = super::writer::FrameTree::ros(&tree.statics(), p.t0_us * 1_000);
+        log.write_cdr(
+            TF_STATIC_TOPIC,
+            crate::ros::schemas::TF_MESSAGE,
+            p.t0_us * 1_000,
+            &tf.encode(),
+        )?;
+    }
     msgs.sort_by_key(|m| (m.0, m.1));
     for (t, k, data) in msgs {
         let topic = &p.topics[usize::from(k)];

@@ -1,0 +1,167 @@
+//! Frames from the log (issue 19): the committed fixture's `os_lidar` + `/tf_static`
+//! variant (`tests/fixtures/person_walk_os_lidar.mcap`: the same scene, its clouds in
+//! ouster-ros's default `os_lidar` frame, 180° about z from `os_sensor` and 36.18 mm
+//! above it, with the static transforms ouster-ros publishes) tracks exactly as the
+//! `os_sensor` fixture does with the same configuration; without its `/tf_static` it is
+//! the trap the issue met (every target behind the robot), and says so; a configured
+//! mount that disagrees with the log's is a warning naming both; a cloud layout unlike
+//! `[lidar] channels/columns` is a warning.
+//!
+//! Regenerate after a deliberate change with
+//! `SUBTRACK_WRITE_FIXTURES=1 cargo test -p subtrack-perception --test replay_frames`.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic, missing_docs)]
+
+use std::io::Cursor;
+use std::path::PathBuf;
+use subtrack_core::nmpc::NmpcParams;
+use subtrack_perception::fusion::{NmpcController, PacketDetector, default_rig};
+use subtrack_perception::replay::synth::{LidarFrame, SceneParams, write_scene};
+use subtrack_perception::replay::{ReplayConfig, Summary, replay_with};
+
+fn dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures")
+}
+
+fn replay(bytes: &[u8], cfg: &ReplayConfig) -> (Summary, Vec<(u64, [f64; 3])>) {
+    let (s, out) = replay_with(
+        Cursor::new(bytes),
+        bytes.len() as u64,
+        Cursor::new(Vec::new()),
+        cfg,
+        PacketDetector::default(),
+        NmpcController::new(NmpcParams::default()).unwrap(),
+    )
+    .unwrap();
+    let out = out.into_inner();
+    let mut v = Vec::new();
+    for m in mcap::MessageStream::new(&out).unwrap() {
+        let m = m.unwrap();
+        if m.channel.topic == "/subtrack/target" {
+            let u =
+                <foxglove::schemas::SceneUpdate as foxglove::Decode>::decode(&m.data[..]).unwrap();
+            if let Some(s) = u.entities[0].spheres.first() {
+                let p = s.pose.unwrap().position.unwrap();
+                v.push((m.log_time / 1000, [p.x, p.y, p.z]));
+            }
+        }
+    }
+    (s, v)
+}
+
+fn config() -> ReplayConfig {
+    ReplayConfig {
+        progress: false,
+        ..Default::default()
+    }
+}
+
+fn variant() -> Vec<u8> {
+    let p = SceneParams {
+        lidar_frame: LidarFrame::OsLidarWithTf,
+        ..SceneParams::default()
+    };
+    let (c, _) = write_scene(Cursor::new(Vec::new()), &p, &default_rig()).unwrap();
+    let bytes = c.into_inner();
+    let path = dir().join("person_walk_os_lidar.mcap");
+    if std::env::var_os("SUBTRACK_WRITE_FIXTURES").is_some() {
+        std::fs::write(&path, &bytes).unwrap();
+    }
+    let committed = std::fs::read(&path).unwrap();
+    assert!(committed.len() <= 5_000_000);
+    let msgs = |b: &[u8]| -> Vec<(String, u64, Vec<u8>)> {
+        mcap::MessageStream::new(b)
+            .unwrap()
+            .map(|m| {
+                let m = m.unwrap();
+                (m.channel.topic.clone(), m.log_time, m.data.into_owned())
+            })
+            .collect()
+    };
+    assert!(
+        msgs(&committed) == msgs(&bytes),
+        "the committed os_lidar fixture differs from the generator's; see the module docs"
+    );
+    committed
+}
+
+#[test]
+fn the_os_lidar_variant_tracks_exactly_as_the_os_sensor_fixture() {
+    let sensor = std::fs::read(dir().join("person_walk.mcap")).unwrap();
+    let lidar = variant();
+    let (sa, ta) = replay(&sensor, &config());
+    let (sb, tb) = replay(&lidar, &config());
+    assert!(sa.is_clean() && sb.is_clean(), "{sa}\n{sb}");
+    assert_eq!(sa.lidar_frame, Some(("os_sensor".into(), false)));
+    assert_eq!(sb.lidar_frame, Some(("os_lidar".into(), true)), "{sb}");
+    assert!(sa.warnings.is_empty(), "{:?}", sa.warnings);
+    assert!(sb.warnings.is_empty(), "{:?}", sb.warnings);
+    assert!(ta.len() >= 17, "{} targets", ta.len());
+    assert_eq!(sa.fused, sb.fused);
+    assert_eq!(sa.cases, sb.cases);
+    assert_eq!(ta.len(), tb.len());
+    for ((t1, p1), (t2, p2)) in ta.iter().zip(&tb) {
+        assert_eq!(t1, t2);
+        let d = (0..3).map(|i| (p1[i] - p2[i]).powi(2)).sum::<f64>().sqrt();
+        // The same points in another frame: equal to float rounding (f32 clouds).
+        assert!(d <= 1e-3, "at {t1} us: {p1:?} vs {p2:?}");
+    }
+}
+
+#[test]
+fn without_its_tf_static_the_os_lidar_log_is_flagged() {
+    let lidar = variant();
+    let cfg = ReplayConfig {
+        tf_static_topic: "/not_recorded".into(),
+        ..config()
+    };
+    let (s, t) = replay(&lidar, &cfg);
+    assert_eq!(s.lidar_frame, Some(("os_lidar".into(), false)));
+    assert!(
+        s.warnings
+            .iter()
+            .any(|w| w.contains("os_lidar") && w.contains("no /tf_static")),
+        "{:?}",
+        s.warnings
+    );
+    // The configured mount taken for os_lidar puts the person behind: never fused.
+    assert_eq!(s.fused, 0, "{s}");
+    assert!(t.is_empty());
+}
+
+#[test]
+fn a_configured_mount_unlike_the_logs_is_a_warning_naming_both() {
+    let lidar = variant();
+    let mut cfg = config();
+    cfg.fusion.rig.lidar.translation.z = 0.60;
+    let (s, _) = replay(&lidar, &cfg);
+    let w = s
+        .warnings
+        .iter()
+        .find(|w| w.contains("/tf_static places `os_sensor`"))
+        .unwrap_or_else(|| panic!("{:?}", s.warnings));
+    assert!(w.contains("0.550") && w.contains("0.600"), "{w}");
+    // The log's transforms are used: the tracking is unchanged.
+    let (s0, _) = replay(&lidar, &config());
+    assert_eq!(s.fused, s0.fused);
+}
+
+#[test]
+fn a_cloud_layout_unlike_the_configured_lidar_is_a_warning() {
+    let sensor = std::fs::read(dir().join("person_walk.mcap")).unwrap();
+    let cfg = ReplayConfig {
+        lidar_layout: Some((128, 1024)),
+        ..config()
+    };
+    let (s, _) = replay(&sensor, &cfg);
+    assert_eq!(s.warnings.len(), 1, "{:?}", s.warnings);
+    assert!(
+        s.warnings[0].contains("128 rows × 512 columns"),
+        "{}",
+        s.warnings[0]
+    );
+    let cfg = ReplayConfig {
+        lidar_layout: Some((128, 512)),
+        ..config()
+    };
+    assert!(replay(&sensor, &cfg).0.warnings.is_empty());
+}
