@@ -275,6 +275,18 @@ fn replayed_commands(file: &Path) -> Vec<(u64, u64, u64)> {
     out
 }
 
+/// Messages per topic of an MCAP file.
+fn topic_counts(file: &Path) -> std::collections::BTreeMap<String, u64> {
+    let f = std::fs::File::open(file).unwrap();
+    let len = f.metadata().unwrap().len();
+    let mut r = LogReader::new(std::io::BufReader::new(f), len);
+    let mut out = std::collections::BTreeMap::new();
+    while let Some(m) = r.next_message().unwrap() {
+        *out.entry(m.channel.topic.clone()).or_insert(0) += 1;
+    }
+    out
+}
+
 fn only_file(dir: &Path, suffix: &str) -> PathBuf {
     let files: Vec<PathBuf> = std::fs::read_dir(dir)
         .unwrap()
@@ -435,6 +447,25 @@ fn run_follows_stops_safely_records_and_replays_bit_for_bit() {
     // Parity: replay of the recording computes the live run's commands bit for bit.
     let file_a = only_file(&rec_a, ".mcap");
     let live = recorded_commands(&file_a, "/subtrack/run/cmd");
+    // The recording is complete: every message the run took in is in it.
+    let counts = topic_counts(&file_a);
+    for (input, topic) in [
+        ("lidar", "/ouster/points"),
+        ("events", "/event_camera/events"),
+        ("odometry", "/odom"),
+    ] {
+        let line = err_a
+            .lines()
+            .find(|l| l.starts_with(input) && l.ends_with(" messages"))
+            .unwrap_or_else(|| panic!("no count of {input} in:\n{err_a}"));
+        let n: u64 = line.split_whitespace().nth(1).unwrap().parse().unwrap();
+        assert!(n > 0, "{input}: nothing received");
+        assert_eq!(
+            counts.get(topic).copied(),
+            Some(n),
+            "{topic} recorded vs received"
+        );
+    }
     let out = dir.join("replay-a.mcap");
     let o = subtrack(&[
         "replay",
