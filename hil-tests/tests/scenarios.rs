@@ -79,16 +79,12 @@ macro_rules! known_failure {
 scenario_test!(demo, "demo");
 scenario_test!(route_b_a, "route-b-a");
 scenario_test!(route_a_c, "route-a-c");
-known_failure!(
-    route_c_a_b,
-    "route-c-a-b",
-    "known failure with the PX4-rover autopilot (issues 14/15/16): 1.04 s under the standoff, min 1.27 m; the NMPC does not model PX4's heading loop or the lost reverse"
-);
+scenario_test!(route_c_a_b, "route-c-a-b");
 scenario_test!(camera_dropout, "camera-dropout");
 known_failure!(
     lidar_dropout,
     "lidar-dropout",
-    "known failure with the PX4-rover autopilot (issues 14/16): recall 0.42 < 0.60, 316 false targets on a sign after the dropout"
+    "known failure with the PX4-rover autopilot (issues 14/16): recall 0.38 < 0.60, the robot drove 11.6 of 40 m (no false targets): camera only with no track turns in place, and the person walks out of the sensors' range"
 );
 scenario_test!(glare, "glare");
 scenario_test!(sign_occlusion, "sign-occlusion");
