@@ -15,6 +15,7 @@ compile_error!(
 
 pub mod convert;
 pub mod link;
+pub mod params;
 pub mod profile;
 pub mod px4;
 pub mod signing;

@@ -20,7 +20,7 @@
 use heapless::{Deque, Vec};
 use mavlink::dialects::common::{
     COMMAND_LONG_DATA, HEARTBEAT_DATA, MavAutopilot, MavCmd, MavFrame, MavMessage, MavModeFlag,
-    MavResult, MavSeverity, MavState, MavType,
+    MavResult, MavSeverity, MavState, MavType, PARAM_VALUE_DATA,
 };
 use subtrack_core::{Pose2, TimeUs};
 
@@ -28,6 +28,7 @@ use crate::convert::{
     Limits, Sanitized, VelocityCommand, ned_to_world, position_setpoint, sanitize_position,
     sanitize_velocity, yaw_from_quaternion,
 };
+use crate::params::{self, GAIN_PARAMS, GAIN_REQUEST_ATTEMPTS, GainReads, GainStep};
 use crate::profile::{AutopilotKind, Profile};
 use crate::px4::Px4Mode;
 use crate::signing::{SignatureCheck, SigningConfig};
@@ -378,6 +379,27 @@ pub enum Event {
     },
     /// A fresh command arrived after a stale period: setpoints follow it again.
     PerceptionFresh,
+    /// The PX4 rover answered a gain read (`RO_YAW_P`, `RO_YAW_RATE_LIM`): the heading
+    /// lead uses its value from now on (when usable). Values in PX4's units.
+    GainRead {
+        /// The parameter.
+        name: &'static str,
+        /// The autopilot's value.
+        value: f32,
+        /// The value the config gave.
+        configured: f32,
+        /// Finite and positive, so taken; otherwise the config's value stays.
+        used: bool,
+    },
+    /// The PX4 rover never answered a gain read: the config's value stays.
+    GainUnanswered {
+        /// The parameter.
+        name: &'static str,
+        /// Requests sent.
+        attempts: u8,
+        /// The config's value, in PX4's units.
+        configured: f32,
+    },
     /// A `STATUSTEXT` from the autopilot (logged by the caller).
     StatusText {
         /// Severity.
@@ -427,6 +449,32 @@ impl core::fmt::Display for Event {
                 "autopilot rebooted (boot clock {} ms -> {} ms)",
                 before_us / 1000,
                 now_us / 1000
+            ),
+            Self::GainRead {
+                name,
+                value,
+                configured,
+                used: true,
+            } => write!(
+                f,
+                "autopilot {name} = {value} (config {configured}): the heading lead uses the autopilot's"
+            ),
+            Self::GainRead {
+                name,
+                value,
+                configured,
+                used: false,
+            } => write!(
+                f,
+                "autopilot {name} = {value} is unusable: the heading lead keeps the config's {configured}"
+            ),
+            Self::GainUnanswered {
+                name,
+                attempts,
+                configured,
+            } => write!(
+                f,
+                "autopilot did not answer {name} after {attempts} requests: the heading lead keeps the config's {configured}"
             ),
             Self::OdometryReset { from, to } => write!(
                 f,
@@ -637,6 +685,8 @@ pub struct Link {
     attitude_request_due: bool,
     /// The latest `ODOMETRY.reset_counter`.
     reset_counter: Option<u8>,
+    /// Reading the PX4 rover's yaw gains from the autopilot (module `params`).
+    gain_reads: GainReads,
 }
 
 impl Link {
@@ -664,6 +714,7 @@ impl Link {
             next_telemetry_request: 0,
             attitude_request_due: false,
             reset_counter: None,
+            gain_reads: GainReads::default(),
         })
     }
 
@@ -907,6 +958,7 @@ impl Link {
                 });
                 Ok(())
             }
+            MavMessage::PARAM_VALUE(p) => self.on_param_value(p),
             MavMessage::STATUSTEXT(s) => {
                 let mut text = [0u8; 50];
                 text.copy_from_slice(&s.text[..]);
@@ -1203,6 +1255,9 @@ impl Link {
             {
                 self.state = LinkState::Disconnected;
                 self.entry = Entry::Idle;
+                // A new connection reads the gains again (the autopilot may have rebooted
+                // with other parameters).
+                self.gain_reads = GainReads::default();
                 self.push_event(Event::HeartbeatLost {
                     silent_us,
                     heartbeat_age_us,
@@ -1224,6 +1279,9 @@ impl Link {
             let _ = out.messages.push(m);
         }
         if let Some(m) = self.telemetry_request(t) {
+            let _ = out.messages.push(m);
+        }
+        if let Some(m) = self.gain_request(t) {
             let _ = out.messages.push(m);
         }
         while let Some(e) = self.events.pop_front() {
@@ -1348,6 +1406,48 @@ impl Link {
         }))
     }
 
+    /// The next `PARAM_REQUEST_READ` of the PX4 rover's yaw gains, while connected.
+    fn gain_request(&mut self, t: TimeUs) -> Option<MavMessage> {
+        if self.cfg.profile.kind != AutopilotKind::Px4Rover || self.state == LinkState::Disconnected
+        {
+            return None;
+        }
+        match self.gain_reads.due(t)? {
+            GainStep::Request(i) => Some(params::request(
+                i,
+                self.cfg.autopilot_system_id,
+                self.cfg.autopilot_component_id,
+            )),
+            GainStep::GaveUp(i) => {
+                let configured = params::configured(&self.cfg.profile.px4_rover, i);
+                self.push_event(Event::GainUnanswered {
+                    name: GAIN_PARAMS[i],
+                    attempts: GAIN_REQUEST_ATTEMPTS,
+                    configured: params::in_px4_units(i, configured),
+                });
+                None
+            }
+        }
+    }
+
+    /// A `PARAM_VALUE`: one of the yaw gains asked for replaces the config's.
+    fn on_param_value(&mut self, p: &PARAM_VALUE_DATA) -> Result<(), Ignored> {
+        if self.cfg.profile.kind != AutopilotKind::Px4Rover {
+            return Err(Ignored::NotUsed);
+        }
+        let i = self.gain_reads.answered(p).ok_or(Ignored::NotUsed)?;
+        let gains = &mut self.cfg.profile.px4_rover;
+        let configured = params::in_px4_units(i, params::configured(gains, i));
+        let used = params::apply(gains, i, p.param_value);
+        self.push_event(Event::GainRead {
+            name: GAIN_PARAMS[i],
+            value: p.param_value,
+            configured,
+            used,
+        });
+        Ok(())
+    }
+
     /// Tracks the autopilot's boot clock (`which`: 0 ODOMETRY, 1 `time_boot_ms`); a step
     /// back of more than [`REBOOT_CLOCK_STEP_US`] is a reboot.
     fn boot_clock(&mut self, which: usize, now_us: u64) {
@@ -1356,6 +1456,7 @@ impl Link {
         {
             self.rebooted = true;
             self.entry = Entry::Idle;
+            self.gain_reads = GainReads::default();
             self.push_event(Event::AutopilotRebooted { before_us, now_us });
         }
         self.boot_clock[which] = Some(now_us);

@@ -1007,3 +1007,124 @@ fn an_odometry_reset_counter_change_is_an_event() {
     let p = l.poll(50);
     assert!(p.events.contains(&Event::OdometryReset { from: 4, to: 5 }));
 }
+
+/// The PARAM_REQUEST_READs in `msgs`, by name.
+fn gain_requests(msgs: &[MavMessage]) -> std::vec::Vec<std::string::String> {
+    msgs.iter()
+        .filter_map(|m| match m {
+            MavMessage::PARAM_REQUEST_READ(r) => {
+                assert_eq!(
+                    (r.param_index, r.target_system, r.target_component),
+                    (-1, 1, 1)
+                );
+                Some(r.param_id.to_str().unwrap().into())
+            }
+            _ => None,
+        })
+        .collect()
+}
+
+fn param_value(name: &str, value: f32) -> Frame {
+    ap_frame(MavMessage::PARAM_VALUE(
+        mavlink::dialects::common::PARAM_VALUE_DATA {
+            param_value: value,
+            param_count: 1000,
+            param_index: 7,
+            param_id: name.into(),
+            param_type: mavlink::dialects::common::MavParamType::MAV_PARAM_TYPE_REAL32,
+        },
+    ))
+}
+
+/// A PX4-rover link configured with softer gains than the autopilot has.
+fn soft_gains() -> LinkConfig {
+    let mut cfg = LinkConfig::default();
+    cfg.profile.px4_rover = crate::profile::Px4RoverGains {
+        yaw_p: 3.0,
+        yaw_rate_limit: 90f32.to_radians(),
+    };
+    cfg
+}
+
+#[test]
+fn px4_rover_gains_are_read_from_the_autopilot_and_steer_the_lead() {
+    let mut l = streaming(soft_gains());
+    let p = l.poll(0);
+    assert_eq!(gain_requests(&p.messages), ["RO_YAW_P"]);
+    l.handle_frame(10 * MS, &param_value("RO_YAW_P", 10.0))
+        .unwrap();
+    let p = l.poll(10 * MS);
+    assert_eq!(gain_requests(&p.messages), ["RO_YAW_RATE_LIM"]);
+    assert!(p.events.contains(&Event::GainRead {
+        name: "RO_YAW_P",
+        value: 10.0,
+        configured: 3.0,
+        used: true
+    }));
+    l.handle_frame(20 * MS, &param_value("RO_YAW_RATE_LIM", 360.0))
+        .unwrap();
+    let g = l.config().profile.px4_rover;
+    assert_eq!(g.yaw_p, 10.0);
+    assert!((g.yaw_rate_limit - core::f32::consts::TAU).abs() < 1e-5);
+    // The heading lead now follows RO_YAW_P = 10: ω·(1/10 + T/2), not ω·(1/3 + T/2).
+    l.set_velocity(VelocityCommand { v: 1.0, omega: 0.5 }, 30 * MS);
+    let (msgs, evs) = run(&mut l, 30 * MS, 200 * MS, None);
+    assert!(evs.iter().any(|e| matches!(
+        e,
+        Event::GainRead {
+            name: "RO_YAW_RATE_LIM",
+            used: true,
+            ..
+        }
+    )));
+    assert!(
+        gain_requests(&msgs).is_empty(),
+        "nothing asked once answered"
+    );
+    let sp = msgs.iter().rev().find_map(|m| match m {
+        MavMessage::SET_POSITION_TARGET_LOCAL_NED(s) => Some(s),
+        _ => None,
+    });
+    let (_, lead) = speed_and_lead(sp.unwrap());
+    let period = l.config().setpoint_period_us as f32 * 1e-6;
+    assert!((lead + 0.5 * (0.1 + period / 2.0)).abs() < 1e-5, "{lead}");
+}
+
+#[test]
+fn unanswered_or_unusable_gains_keep_the_config() {
+    let mut l = connected(soft_gains());
+    let hb = ap_heartbeat(Px4Mode::HOLD, false);
+    // RO_YAW_P answered with 0 (PX4's own default: each airframe sets it): not usable.
+    let (msgs, _) = run(&mut l, 0, 10 * MS, Some(hb.clone()));
+    assert_eq!(gain_requests(&msgs), ["RO_YAW_P"]);
+    l.handle_frame(15 * MS, &param_value("RO_YAW_P", 0.0))
+        .unwrap();
+    // RO_YAW_RATE_LIM never answered: three requests a second apart, then the config stays.
+    let (msgs, evs) = run(&mut l, 20 * MS, 5 * S, Some(hb));
+    assert_eq!(gain_requests(&msgs), ["RO_YAW_RATE_LIM"; 3]);
+    assert!(evs.contains(&Event::GainRead {
+        name: "RO_YAW_P",
+        value: 0.0,
+        configured: 3.0,
+        used: false
+    }));
+    let unanswered = evs.iter().find_map(|e| match e {
+        Event::GainUnanswered {
+            name,
+            attempts,
+            configured,
+        } => Some((*name, *attempts, *configured)),
+        _ => None,
+    });
+    let (name, attempts, configured) = unanswered.unwrap();
+    assert_eq!((name, attempts), ("RO_YAW_RATE_LIM", 3));
+    assert!((configured - 90.0).abs() < 1e-3, "{configured}");
+    assert_eq!(l.config().profile.px4_rover, soft_gains().profile.px4_rover);
+}
+
+#[test]
+fn ardupilot_gets_no_gain_reads() {
+    let mut l = streaming_ardupilot(LinkConfig::default());
+    let (msgs, _) = run(&mut l, 0, 3 * S, None);
+    assert!(gain_requests(&msgs).is_empty());
+}

@@ -33,8 +33,9 @@ use std::vec::Vec;
 
 use mavlink::dialects::common::{
     ATTITUDE_DATA, COMMAND_ACK_DATA, COMMAND_LONG_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA,
-    MavAutopilot, MavCmd, MavFrame, MavMessage, MavModeFlag, MavResult, MavSeverity, MavState,
-    MavType, ODOMETRY_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA, STATUSTEXT_DATA,
+    MavAutopilot, MavCmd, MavFrame, MavMessage, MavModeFlag, MavParamType, MavResult, MavSeverity,
+    MavState, MavType, ODOMETRY_DATA, PARAM_REQUEST_READ_DATA, PARAM_VALUE_DATA,
+    SET_POSITION_TARGET_LOCAL_NED_DATA, STATUSTEXT_DATA,
 };
 use subtrack_core::{Pose2, wrap_angle};
 
@@ -385,6 +386,14 @@ impl SimAutopilot {
                     None => self.stats.setpoints_dropped += 1,
                 }
             }
+            MavMessage::PARAM_REQUEST_READ(r)
+                if r.target_system == self.cfg.system_id
+                    && self.cfg.firmware == SimFirmware::Px4Rover =>
+            {
+                if let Some(v) = self.param_value(r) {
+                    self.outbox.push(MavMessage::PARAM_VALUE(v));
+                }
+            }
             MavMessage::COMMAND_LONG(c) if c.target_system == self.cfg.system_id => {
                 self.stats.commands += 1;
                 let result = self.command(t, c);
@@ -401,6 +410,24 @@ impl SimAutopilot {
             }
             _ => {}
         }
+    }
+
+    /// PX4's answer to a read by name (`MavlinkParametersManager`): the yaw gains it
+    /// simulates, in PX4's units; other names go unanswered.
+    fn param_value(&self, r: &PARAM_REQUEST_READ_DATA) -> Option<PARAM_VALUE_DATA> {
+        let g = self.cfg.px4_rover;
+        let (index, value) = match (r.param_index, r.param_id.to_str().ok()?) {
+            (-1, "RO_YAW_P") => (0, g.yaw_p),
+            (-1, "RO_YAW_RATE_LIM") => (1, g.yaw_rate_limit.to_degrees()),
+            _ => return None,
+        };
+        Some(PARAM_VALUE_DATA {
+            param_value: value,
+            param_count: 2,
+            param_index: index,
+            param_id: r.param_id,
+            param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+        })
     }
 
     fn accept_target(&mut self, t: u64, target: Target) {

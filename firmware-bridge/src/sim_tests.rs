@@ -102,6 +102,7 @@ fn px4_rover_turns_at_the_commanded_rate_from_a_yaw_rate_only_command() {
     r.run(1_000_000, VelocityCommand { v: 0.0, omega: 0.5 });
     let rate = wrap_angle(r.pose.yaw - y1);
     assert!((rate - 0.5).abs() < 0.05, "steady rate {rate} rad/s");
+    assert_eq!(r.link.config().profile.px4_rover, Px4RoverGains::default());
 }
 
 #[test]
@@ -387,4 +388,30 @@ fn arming_held_back_is_retried_with_back_off_until_it_passes() {
     assert!(retries.windows(2).all(|w| w[1] >= w[0]), "{retries:?}");
     assert_eq!(retries[0], 500_000);
     assert_eq!(retries[5], crate::link::MAX_BACKOFF_US);
+}
+
+#[test]
+fn px4_rover_gains_come_from_the_autopilot_not_a_stale_config() {
+    // The config says RO_YAW_P = 3 and 90 °/s; the autopilot runs 10 and 360 °/s. With
+    // the config's gains the lead would be ω·(1/3 + T/2): the firmware's P loop of 10
+    // would then turn about three times faster than commanded.
+    let mut link = armed_link(AutopilotKind::Px4Rover);
+    link.profile.px4_rover = Px4RoverGains {
+        yaw_p: 3.0,
+        yaw_rate_limit: 90f32.to_radians(),
+    };
+    let mut r = Rig::new(link, SimConfig::default());
+    r.enter();
+    let read: Vec<_> = r
+        .events
+        .iter()
+        .filter(|e| matches!(e, Event::GainRead { used: true, .. }))
+        .collect();
+    assert_eq!(read.len(), 2, "{:?}", r.events);
+    r.run(2_000_000, VelocityCommand { v: 0.0, omega: 0.5 });
+    let y1 = r.pose.yaw;
+    r.run(1_000_000, VelocityCommand { v: 0.0, omega: 0.5 });
+    let rate = wrap_angle(r.pose.yaw - y1);
+    assert!((rate - 0.5).abs() < 0.05, "steady rate {rate} rad/s");
+    assert_eq!(r.link.config().profile.px4_rover, Px4RoverGains::default());
 }
