@@ -50,7 +50,11 @@ def main():
     ap.add_argument("--refuse-mode", type=int, help="MAV_RESULT for every DO_SET_MODE")
     ap.add_argument("--odometry-hz", type=float, default=30.0)
     ap.add_argument("--pose", default="0,0,0", help="x,y,yaw in subtrack's world frame")
+    ap.add_argument("--param", action="append", default=[],
+                    help="NAME=VALUE: a REAL32 parameter answered to PARAM_REQUEST_READ by name")
     a = ap.parse_args()
+    params = {k: float(v) for k, v in (p.split("=", 1) for p in a.param)}
+    param_requests = []
 
     conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=1, source_component=1, dialect="common")
     port = conn.port.getsockname()[1]
@@ -111,6 +115,14 @@ def main():
                 setpoint_sample = m.to_dict()
                 if mode == OFFBOARD:
                     setpoints_in_offboard.append(t)
+            elif name == "PARAM_REQUEST_READ":
+                pid = m.param_id if isinstance(m.param_id, str) else m.param_id.decode()
+                param_requests.append({"t": t, "id": pid, "index": m.param_index,
+                                       "target": [m.target_system, m.target_component]})
+                if m.param_index == -1 and pid in params:
+                    names = sorted(params)
+                    conn.mav.param_value_send(pid.encode(), params[pid], mav.MAV_PARAM_TYPE_REAL32,
+                                              len(names), names.index(pid))
             elif name == "COMMAND_LONG":
                 commands.append({"t": t, "command": m.command, "param1": m.param1, "param2": m.param2,
                                  "param3": m.param3, "confirmation": m.confirmation,
@@ -172,6 +184,7 @@ def main():
         "signing": {"goodsig": s.goodsig_count, "badsig": s.badsig_count,
                     "unsigned": s.unsigned_count, "reject": s.reject_count},
         "bad_data": bad,
+        "param_requests": param_requests,
     }), flush=True)
 
 

@@ -489,3 +489,48 @@ print(json.dumps(out))
     assert_eq!(msgs[1]["reset_counter"], 0);
     assert_eq!(msgs[2]["reset_counter"], 7);
 }
+
+/// The yaw gains are read from a pymavlink autopilot by name and replace the config's:
+/// pymavlink decodes our PARAM_REQUEST_READ and we decode its PARAM_VALUE.
+#[test]
+fn px4_rover_gains_are_read_from_a_pymavlink_autopilot() {
+    let peer = Peer::start(&["--param", "RO_YAW_P=7.5", "--param", "RO_YAW_RATE_LIM=200"]);
+    let mut b = Bridge::open(&peer.endpoint(), LinkConfig::default()).unwrap();
+    let ev = run_until(
+        &mut b,
+        Duration::from_secs(6),
+        VelocityCommand::default(),
+        |b| {
+            b.link().config().profile.px4_rover.yaw_p == 7.5
+                && (b.link().config().profile.px4_rover.yaw_rate_limit - 200f32.to_radians()).abs()
+                    < 1e-5
+        },
+    );
+    let g = b.link().config().profile.px4_rover;
+    assert_eq!(g.yaw_p, 7.5, "{ev:?}");
+    assert!(
+        (g.yaw_rate_limit - 200f32.to_radians()).abs() < 1e-5,
+        "{ev:?}"
+    );
+    let read: Vec<_> = ev
+        .iter()
+        .filter_map(|e| match e {
+            Event::GainRead {
+                name,
+                value,
+                used: true,
+                ..
+            } => Some((*name, *value)),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(read, [("RO_YAW_P", 7.5), ("RO_YAW_RATE_LIM", 200.0)]);
+    let v = peer.finish();
+    let requests = v["param_requests"].as_array().unwrap();
+    let ids: Vec<&str> = requests.iter().map(|r| r["id"].as_str().unwrap()).collect();
+    assert_eq!(ids, ["RO_YAW_P", "RO_YAW_RATE_LIM"], "{v}");
+    for r in requests {
+        assert_eq!(r["index"], -1);
+        assert_eq!(r["target"], serde_json::json!([1, 1]));
+    }
+}
