@@ -19,7 +19,8 @@
 //! 3. Without a track, the candidate nearest the robot's forward axis starts one (a
 //!    person to follow is one whose vest blinks at our scan rate *and* returns our
 //!    beams; signs on the walls are off to the side); failing that, the event centroid
-//!    nearest the forward axis gives a bearing reference.
+//!    nearest the forward axis gives a bearing reference (with no range, the robot
+//!    only turns in place towards it).
 //!    A camera-only bearing also corrects the track (a bearing-only Kalman update), so a
 //!    person the LiDAR misses for a while is still tracked when it sees them again.
 //! 4. Otherwise nothing is seen: the reference logic follows the coasting track, then holds.
