@@ -49,6 +49,7 @@ use subtrack_perception::fusion::{
     Command, CycleOutput, FusionNode, FusionParams, Input, default_rig,
 };
 use subtrack_perception::lidar::cloud::{OUSTER_POINT_STEP, ouster_fields};
+pub use subtrack_perception::replay::writer::PointRecord;
 use subtrack_perception::replay::writer::{FrameTree, write_ros_results};
 use subtrack_perception::replay::{McapLogWriter, WriteError};
 use subtrack_perception::ros::{
@@ -109,8 +110,8 @@ fn io_err(what: &str) -> impl FnOnce(io::Error) -> SimError + '_ {
 pub enum LogTarget {
     /// No log.
     None,
-    /// A file.
-    File(PathBuf),
+    /// A file, keeping these point-cloud fields (`--record-points`).
+    File(PathBuf, PointRecord),
     /// In memory, returned in [`RunOutcome::log`] (tests compare bytes).
     Memory,
 }
@@ -636,7 +637,7 @@ pub fn run_external(
     let log = match dir {
         Some(d) => {
             std::fs::create_dir_all(d).map_err(io_err("create output folder"))?;
-            LogTarget::File(d.join("run.mcap"))
+            LogTarget::File(d.join("run.mcap"), PointRecord::default())
         }
         None => LogTarget::None,
     };
@@ -749,13 +750,13 @@ fn run_with(
     let memory = SharedCursor::default();
     let mut writer: Option<McapLogWriter<Box<dyn WriteSeek>>> = match &opts.log {
         LogTarget::None => None,
-        LogTarget::File(p) => {
+        LogTarget::File(p, points) => {
             if let Some(dir) = p.parent() {
                 std::fs::create_dir_all(dir).map_err(io_err("create output folder"))?;
             }
             let f = std::fs::File::create(p).map_err(io_err("create the MCAP log"))?;
             let w: Box<dyn WriteSeek> = Box::new(io::BufWriter::new(f));
-            Some(McapLogWriter::new(w, "ros2")?)
+            Some(McapLogWriter::new(w, "ros2")?.with_points(*points))
         }
         LogTarget::Memory => {
             let w: Box<dyn WriteSeek> = Box::new(memory.clone());
@@ -1418,6 +1419,16 @@ fn checks(scn: &Scenario, m: &Metrics, truth: &[TruthSample], offboard_end: bool
 
 /// Runs a scenario and writes `run.mcap`, `report.svg` and `metrics.json` into `dir`.
 pub fn run_to_dir(scn: &Scenario, seed: u64, dir: &Path) -> Result<RunOutcome, SimError> {
+    run_to_dir_with(scn, seed, dir, PointRecord::default())
+}
+
+/// [`run_to_dir`] keeping `points` of the point clouds in `run.mcap`.
+pub fn run_to_dir_with(
+    scn: &Scenario,
+    seed: u64,
+    dir: &Path,
+    points: PointRecord,
+) -> Result<RunOutcome, SimError> {
     std::fs::create_dir_all(dir).map_err(io_err("create output folder"))?;
     // Written beside run.mcap and renamed over it when complete: a run that fails or is
     // killed leaves the previous run.mcap as it was.
@@ -1431,7 +1442,7 @@ pub fn run_to_dir(scn: &Scenario, seed: u64, dir: &Path) -> Result<RunOutcome, S
         scn,
         &SimOptions {
             seed,
-            log: LogTarget::File(log.temp_path().to_owned()),
+            log: LogTarget::File(log.temp_path().to_owned(), points),
         },
     )?;
     log.commit().map_err(out_err)?;

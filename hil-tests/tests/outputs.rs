@@ -86,10 +86,15 @@ const STATIC_EDGES: [&str; 3] = [
     "os_sensor>os_lidar",
 ];
 
-/// The bag's rules, its topics and its frames.
-fn assert_bag(b: &Value) {
+/// The bag's rules, its topics and its frames; its clouds `point_step` bytes a point.
+fn assert_bag(b: &Value, point_step: u64) {
     assert_eq!(b["bag"], true, "{b}");
     assert!(b["errors"].as_array().unwrap().is_empty(), "{b}");
+    assert_eq!(
+        b["point_steps"]["/ouster/points"],
+        serde_json::json!([point_step]),
+        "{b}"
+    );
     for t in [
         "/tf",
         "/tf_static",
@@ -156,7 +161,8 @@ fn demo_and_its_replays_are_valid_for_their_readers() {
         replays.push(out);
     }
     let bags = bag_check(&[&run, &replays[0], &replays[1]]);
-    assert_bag(&bags[0]);
+    // The demo's default: compact clouds (x, y, z, reflectivity).
+    assert_bag(&bags[0], 13);
     // The replay outputs are Foxglove files, and say so: not the ros2 profile.
     for b in &bags[1..] {
         assert_eq!(b["bag"], false, "{b}");
@@ -174,6 +180,13 @@ fn demo_and_its_replays_are_valid_for_their_readers() {
     for f in &fox {
         assert!(f["errors"].as_array().unwrap().is_empty(), "{f}");
     }
+    // With --copy-inputs the input's /tf_static (tf2_msgs/TFMessage, cdr) is copied on
+    // its own channel beside the Foxglove one.
+    assert_eq!(
+        fox[2]["by_schema"]["tf2_msgs/msg/TFMessage"], 1,
+        "{}",
+        fox[2]
+    );
     for f in &fox[1..] {
         assert_eq!(strings(&f["tf_edges"]["/tf_static"]), STATIC_EDGES, "{f}");
         assert_eq!(strings(&f["tf_edges"]["/tf"]), ["odom>base_link"], "{f}");
@@ -189,9 +202,10 @@ fn demo_and_its_replays_are_valid_for_their_readers() {
 fn a_simulation_log_is_a_ros2_bag() {
     let d = scratch("sim");
     let scn = scenario::smoke();
-    harness::run_to_dir(&scn, 7, &d).unwrap();
+    harness::run_to_dir_with(&scn, 7, &d, harness::PointRecord::Full).unwrap();
     let bags = bag_check(&[&d.join("run.mcap")]);
-    assert_bag(&bags[0]);
+    // `--record-points full`: ouster-ros's 48-byte points.
+    assert_bag(&bags[0], 48);
     for t in ["/subtrack/sim/truth", "/subtrack/sim/cycle"] {
         assert_eq!(bags[0]["topics"][t]["type"], "std_msgs/msg/String", "{t}");
     }

@@ -13,13 +13,18 @@ pub struct Args {
     /// Seed of every random draw in the simulation.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Point-cloud data kept in run.mcap: `full` (every driver field, 48 B a point),
+    /// `compact` (x, y, z, reflectivity: 13 B a point) or `none`.
+    #[arg(long, value_name = "full|compact|none", default_value = "compact", value_parser = harness::PointRecord::NAMES)]
+    record_points: String,
 }
 
 /// Runs the demo scenario and prints its metrics.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let scn = scenario::by_name("demo").context("the demo scenario is missing")?;
     errln!("subtrack demo: {} (seed {})", scn.description, args.seed);
-    let out = harness::run_to_dir(&scn, args.seed, &args.out)
+    let points = super::sim::record_points(&args.record_points)?;
+    let out = harness::run_to_dir_with(&scn, args.seed, &args.out, points)
         .with_context(|| format!("simulating into {}", args.out.display()))?;
     out!("{}", out.metrics.table(Some(&out.timing)))?;
     super::sim::print_checks(&out)?;

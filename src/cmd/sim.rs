@@ -30,6 +30,16 @@ pub struct Args {
     /// Print the metrics as JSON instead of a table.
     #[arg(long)]
     json: bool,
+    /// Point-cloud data kept in run.mcap: `full` (every driver field, 48 B a point),
+    /// `compact` (x, y, z, reflectivity: 13 B a point) or `none`.
+    #[arg(long, value_name = "full|compact|none", default_value = "compact", value_parser = harness::PointRecord::NAMES)]
+    record_points: String,
+}
+
+/// The `--record-points` value.
+pub fn record_points(name: &str) -> anyhow::Result<harness::PointRecord> {
+    harness::PointRecord::from_name(name)
+        .with_context(|| format!("--record-points {name}: expected full, compact or none"))
 }
 
 /// Prints each threshold check of a run.
@@ -74,8 +84,10 @@ pub fn run(args: Args, cfg: &RobotConfig) -> anyhow::Result<()> {
             }
             out
         }
-        (None, Some(dir)) => harness::run_to_dir(&scn, args.seed, dir)
-            .with_context(|| format!("simulating {name} into {}", dir.display()))?,
+        (None, Some(dir)) => {
+            harness::run_to_dir_with(&scn, args.seed, dir, record_points(&args.record_points)?)
+                .with_context(|| format!("simulating {name} into {}", dir.display()))?
+        }
         (None, None) => harness::run(
             &scn,
             &harness::SimOptions {

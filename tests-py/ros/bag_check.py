@@ -35,7 +35,11 @@ def record_frames(out, ts, type_name, topic, data):
             edge = f"{t.header.frame_id}>{t.child_frame_id}"
             if edge not in e:
                 e.append(edge)
-    elif hasattr(msg, "header"):
+    elif type_name == "sensor_msgs/msg/PointCloud2":
+        steps = out["point_steps"].setdefault(topic, [])
+        if msg.point_step not in steps:
+            steps.append(msg.point_step)
+    if hasattr(msg, "header"):
         f = out["frames"].setdefault(topic, [])
         if msg.header.frame_id not in f:
             f.append(msg.header.frame_id)
@@ -56,7 +60,7 @@ def compare_definitions(out, topic, schema, stores):
 
 
 def check(path):
-    out = {"file": path, "errors": [], "topics": {}, "registered": [], "frames": {}, "tf_edges": {}}
+    out = {"file": path, "errors": [], "topics": {}, "registered": [], "frames": {}, "tf_edges": {}, "point_steps": {}}
     stores = {k: get_typestore(v) for k, v in STORES.items()}
     with open(path, "rb") as f:
         reader = make_reader(f, validate_crcs=True)

@@ -38,6 +38,9 @@ pub enum WriteError {
     UnknownSchema(String),
 }
 
+/// The zstd level of every log (chosen by measurement: `docs/benchmarks.md`).
+pub const ZSTD_LEVEL: u32 = 3;
+
 struct Chan {
     id: u16,
     seq: u32,
@@ -46,18 +49,26 @@ struct Chan {
 /// An MCAP log writer with one channel per topic, deterministic output.
 pub struct McapLogWriter<W: Write + Seek> {
     out: mcap::Writer<W>,
-    channels: BTreeMap<String, Chan>,
+    /// By (topic, schema name): a copied input and an output may share a topic
+    /// (`/tf_static`) with different schemas, each on its own channel.
+    channels: BTreeMap<(String, String), Chan>,
     buf: Vec<u8>,
+    points: PointRecord,
 }
 
 impl<W: Write + Seek> McapLogWriter<W> {
     /// A writer with `profile` (`ros2` for ROS 2 logs, empty for mixed output), zstd chunks.
     pub fn new(w: W, profile: &str) -> Result<Self, WriteError> {
+        Self::with_level(w, profile, ZSTD_LEVEL)
+    }
+
+    /// A writer with `profile` and zstd chunks at `level`.
+    pub fn with_level(w: W, profile: &str, level: u32) -> Result<Self, WriteError> {
         let opts = mcap::WriteOptions::new()
             .profile(profile)
             .library(concat!("subtrack-perception/", env!("CARGO_PKG_VERSION")))
             .compression(Some(mcap::Compression::Zstd))
-            .compression_level(3)
+            .compression_level(level)
             .compression_threads(0);
         Ok(Self {
             out: opts.create(w).map_err(|source| WriteError::Mcap {
@@ -66,7 +77,15 @@ impl<W: Write + Seek> McapLogWriter<W> {
             })?,
             channels: BTreeMap::new(),
             buf: Vec::new(),
+            points: PointRecord::Full,
         })
+    }
+
+    /// Keeps `points` of every `sensor_msgs/msg/PointCloud2` written from now on
+    /// (default [`PointRecord::Full`]: as given).
+    pub fn with_points(mut self, points: PointRecord) -> Self {
+        self.points = points;
+        self
     }
 
     fn channel(
@@ -77,7 +96,8 @@ impl<W: Write + Seek> McapLogWriter<W> {
         schema_data: &[u8],
         message_encoding: &str,
     ) -> Result<&mut Chan, WriteError> {
-        if !self.channels.contains_key(topic) {
+        let key = (topic.to_owned(), schema.to_owned());
+        if !self.channels.contains_key(&key) {
             let err = |source| WriteError::Mcap {
                 topic: Some(topic.to_owned()),
                 source,
@@ -90,11 +110,11 @@ impl<W: Write + Seek> McapLogWriter<W> {
                 .out
                 .add_channel(sid, topic, message_encoding, &BTreeMap::new())
                 .map_err(err)?;
-            self.channels.insert(topic.to_owned(), Chan { id, seq: 0 });
+            self.channels.insert(key.clone(), Chan { id, seq: 0 });
         }
         // Inserted just above when missing.
         self.channels
-            .get_mut(topic)
+            .get_mut(&key)
             .ok_or_else(|| WriteError::UnknownSchema(schema.to_owned()))
     }
 
@@ -133,6 +153,17 @@ impl<W: Write + Seek> McapLogWriter<W> {
     ) -> Result<(), WriteError> {
         let def = schemas::definition(schema)
             .ok_or_else(|| WriteError::UnknownSchema(schema.to_owned()))?;
+        let compacted;
+        let cdr = match (schema, self.points) {
+            (schemas::POINT_CLOUD2, PointRecord::None) => return Ok(()),
+            (schemas::POINT_CLOUD2, PointRecord::Compact) => {
+                let cloud = PointCloud2::decode(cdr)
+                    .map_err(|e| WriteError::Encode(format!("topic {topic}: {e}")))?;
+                compacted = compact_cloud(&cloud)?;
+                &compacted[..]
+            }
+            _ => cdr,
+        };
         let c = self.channel(topic, schema, "ros2msg", def.as_bytes(), "cdr")?;
         let (id, seq) = (c.id, c.seq);
         c.seq = c.seq.wrapping_add(1);
@@ -234,14 +265,11 @@ impl<W: Write + Seek> McapLogWriter<W> {
         self.buf.clear();
         msg.encode(&mut self.buf)
             .map_err(|e| WriteError::Encode(format!("topic {topic}: {e}")))?;
-        if !self.channels.contains_key(topic) {
-            let schema = T::get_schema().ok_or_else(|| {
-                WriteError::UnknownSchema(format!("(no SDK schema for topic {topic})"))
-            })?;
-            let enc = T::get_message_encoding();
-            self.channel(topic, &schema.name, &schema.encoding, &schema.data, &enc)?;
-        }
-        let c = self.channel(topic, "", "", &[], "")?;
+        let schema = T::get_schema().ok_or_else(|| {
+            WriteError::UnknownSchema(format!("(no SDK schema for topic {topic})"))
+        })?;
+        let enc = T::get_message_encoding();
+        let c = self.channel(topic, &schema.name, &schema.encoding, &schema.data, &enc)?;
         let (id, seq) = (c.id, c.seq);
         c.seq = c.seq.wrapping_add(1);
         let data = std::mem::take(&mut self.buf);
@@ -414,6 +442,65 @@ mod tests {
             [-q[0], -q[1], -q[2], q[3]],
         );
         [p[0], p[1], p[2]]
+    }
+
+    #[test]
+    fn quantized_coordinates_stay_within_their_step() {
+        for v in [0.0f32, 1e-3, 0.5, -3.217_654, 12.345_678, -49.999, 75.0] {
+            let q = quantize(v);
+            let step = 2f32.powi(-(23 - COMPACT_DROPPED_BITS as i32)) * v.abs().max(1e-30);
+            assert!((q - v).abs() <= step, "{v} -> {q}");
+            assert_eq!(q.to_bits() & ((1 << COMPACT_DROPPED_BITS) - 1), 0, "{v}");
+        }
+        assert!(quantize(f32::NAN).is_nan());
+    }
+
+    #[test]
+    fn compact_clouds_keep_xyz_and_reflectivity_and_none_drops_them() {
+        use crate::lidar::{OusterPoint, ouster_fields};
+        use crate::ros::{Header, PointCloud2};
+        let mut data = Vec::new();
+        for k in 0..6u16 {
+            OusterPoint {
+                xyz: [f32::from(k) * 0.5, -1.25, 3.0e-3],
+                intensity: 812.5,
+                t: 7,
+                reflectivity: 250 + k * 2, // 260 and 262 clamp to 255
+                ring: k,
+                ambient: 17,
+                range_mm: 1234,
+            }
+            .write_le(&mut data);
+        }
+        let cloud = PointCloud2 {
+            header: Header::new(5, frame::OS_SENSOR),
+            height: 2,
+            width: 3,
+            fields: ouster_fields(),
+            is_bigendian: false,
+            point_step: 48,
+            row_step: 48 * 3,
+            data: data.into(),
+            is_dense: true,
+        };
+        let bytes = compact_cloud(&cloud).unwrap();
+        let c = PointCloud2::decode(&bytes).unwrap();
+        assert_eq!(
+            (c.height, c.width, c.point_step, c.row_step),
+            (2, 3, 13, 39)
+        );
+        assert_eq!(c.data.len(), 6 * 13);
+        let l = crate::lidar::CloudLayout::of(&c, "reflectivity").unwrap();
+        let mut seen = Vec::new();
+        l.for_each_point(&c.data, |_, _, p| seen.push((l.x.read(p), l.value.read(p))));
+        assert_eq!(seen[1], (quantize(0.5), 252.0));
+        assert_eq!(seen[5].1, 255.0);
+        let mut w = McapLogWriter::new(std::io::Cursor::new(Vec::new()), "ros2")
+            .unwrap()
+            .with_points(PointRecord::None);
+        w.write_point_cloud("/p", 1, &cloud).unwrap();
+        let out = w.finish().unwrap().into_inner();
+        assert_eq!(mcap::MessageStream::new(&out).unwrap().count(), 0);
     }
 
     #[test]
@@ -598,4 +685,84 @@ pub fn write_ros_results<W: Write + Seek>(
     }
     let m = MarkerArray { markers };
     w.write_cdr(ros_topic::MARKERS, schemas::MARKER_ARRAY, t_ns, &m.encode())
+}
+
+/// Which point-cloud data a log keeps (`--record-points`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum PointRecord {
+    /// Every field as the driver published it (ouster-ros: 48 bytes a point).
+    Full,
+    /// `x`, `y`, `z` (float32) and `reflectivity` (uint8, the OS0's 8-bit
+    /// reflectivity) with no padding: 13 bytes a point, still a standard
+    /// `sensor_msgs/msg/PointCloud2` of the same rows and columns.
+    #[default]
+    Compact,
+    /// No point clouds at all.
+    None,
+}
+
+impl PointRecord {
+    /// The names `--record-points` takes.
+    pub const NAMES: [&'static str; 3] = ["full", "compact", "none"];
+
+    /// By name (`full`, `compact`, `none`).
+    pub fn from_name(name: &str) -> Option<Self> {
+        match name {
+            "full" => Some(Self::Full),
+            "compact" => Some(Self::Compact),
+            "none" => Some(Self::None),
+            _ => None,
+        }
+    }
+}
+
+/// Mantissa bits a compact cloud drops from each coordinate: 8 of float32's 23, a
+/// relative step of 2^-15 (under 1 mm within 32 m, 1.5 mm at the OS0's 50 m), below
+/// the sensor's 1 mm range resolution and far below its ±1.5–5 cm precision. The
+/// dropped byte is then zero and compresses away (docs/benchmarks.md).
+pub const COMPACT_DROPPED_BITS: u32 = 8;
+
+/// `v` rounded to the nearest float32 with [`COMPACT_DROPPED_BITS`] zero low bits.
+pub fn quantize(v: f32) -> f32 {
+    if !v.is_finite() {
+        return v;
+    }
+    let half = 1u32 << (COMPACT_DROPPED_BITS - 1);
+    let mask = !((1u32 << COMPACT_DROPPED_BITS) - 1);
+    f32::from_bits(v.to_bits().wrapping_add(half) & mask)
+}
+
+/// Bytes per point of a compact cloud.
+pub const COMPACT_POINT_STEP: u32 = 13;
+
+/// `cloud` with only x, y, z and reflectivity (clamped to 0..=255), no padding.
+pub fn compact_cloud(cloud: &PointCloud2<'_>) -> Result<Vec<u8>, WriteError> {
+    use crate::ros::{PointField, msgs::datatype};
+    let layout = crate::lidar::CloudLayout::of(cloud, "reflectivity")
+        .map_err(|e| WriteError::Encode(format!("compacting a point cloud: {e}")))?;
+    let mut data = Vec::with_capacity(layout.len() * COMPACT_POINT_STEP as usize);
+    layout.for_each_point(&cloud.data, |_, _, p| {
+        for f in [layout.x, layout.y, layout.z] {
+            data.extend_from_slice(&quantize(f.read(p)).to_le_bytes());
+        }
+        data.push(layout.value.read(p).round().clamp(0.0, 255.0) as u8);
+    });
+    let width = u32::try_from(layout.width).unwrap_or(u32::MAX);
+    let out = PointCloud2 {
+        header: cloud.header.clone(),
+        height: cloud.height,
+        width: cloud.width,
+        fields: vec![
+            PointField::new("x", 0, datatype::FLOAT32),
+            PointField::new("y", 4, datatype::FLOAT32),
+            PointField::new("z", 8, datatype::FLOAT32),
+            PointField::new("reflectivity", 12, datatype::UINT8),
+        ],
+        is_bigendian: false,
+        point_step: COMPACT_POINT_STEP,
+        row_step: COMPACT_POINT_STEP * width,
+        data: data.into(),
+        is_dense: cloud.is_dense,
+    };
+    Ok(out.encode())
 }
