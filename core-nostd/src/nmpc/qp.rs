@@ -22,6 +22,7 @@
 
 use nalgebra::{RealField, SMatrix, SVector};
 
+use super::clampt;
 use super::model::{InputVec, MatA, MatB, NU, NX, StateVec, cst};
 
 /// Constraint values per step: Δv, Δω, v, ω, and the standoff row `nᵀp`.
@@ -242,17 +243,6 @@ fn mul_a<T: RealField + Copy, const R: usize>(
         }
     }
     out
-}
-
-#[inline]
-fn clampt<T: RealField + Copy>(x: T, lo: T, hi: T) -> T {
-    if x < lo {
-        lo
-    } else if x > hi {
-        hi
-    } else {
-        x
-    }
 }
 
 impl<T: RealField + Copy, const N: usize> Default for Admm<T, N> {
