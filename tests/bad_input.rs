@@ -266,6 +266,19 @@ fn write_inputs(dir: &Path) -> Vec<(&'static str, Vec<u8>)> {
 
 fn cases() -> Vec<Case> {
     vec![
+        // 19: an external autopilot that never answers is named, after 10 s, not 64.
+        case(
+            "sim --autopilot, nothing there",
+            &[
+                "sim",
+                "--scenario",
+                "camera-dropout",
+                "--autopilot",
+                "udpin:127.0.0.1:0",
+            ],
+            1,
+            "no autopilot answered in 10 s",
+        ),
         // 20: a '%' that starts binary data is not taken for a header.
         case(
             "events decode, header-less 0x25",

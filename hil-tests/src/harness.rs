@@ -96,7 +96,20 @@ pub enum SimError {
     /// A parameter was rejected.
     #[error("configuration: {0}")]
     Config(String),
+    /// An external autopilot never sent a HEARTBEAT.
+    #[error(
+        "no autopilot answered in {waited_s:.0} s (no HEARTBEAT arrived): is it running, and \
+         sending to this address and port?"
+    )]
+    NoAutopilot {
+        /// How long the simulation waited.
+        waited_s: f64,
+    },
 }
+
+/// How long a run against an external autopilot waits for its first HEARTBEAT (PX4 and
+/// ArduPilot send one a second) before it stops with [`SimError::NoAutopilot`].
+pub const NO_AUTOPILOT_TIMEOUT_US: u64 = 10_000_000;
 
 fn io_err(what: &str) -> impl FnOnce(io::Error) -> SimError + '_ {
     move |source| SimError::Io {
@@ -376,6 +389,11 @@ impl Plant {
                             .step(wait)
                             .map_err(io_err("external autopilot link"))?,
                     );
+                }
+                if bridge.link().autopilot().is_none() && t_us >= NO_AUTOPILOT_TIMEOUT_US {
+                    return Err(SimError::NoAutopilot {
+                        waited_s: t_us as f64 * 1e-6,
+                    });
                 }
                 Ok(events)
             }
