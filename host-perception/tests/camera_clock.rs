@@ -107,7 +107,16 @@ fn a_window_before_the_host_clocks_zero_is_an_error_not_time_zero() {
     det.push_packet(1_000, &p, &mut out).unwrap();
     let p = packet(&mut enc, 1_050_000, 101_000, 1);
     let err = det.push_packet(101_000, &p, &mut out).unwrap_err();
-    assert!(err.contains("maps to -49000 us"), "{err}");
+    assert!(
+        matches!(
+            err,
+            subtrack_perception::fusion::EventPacketError::Clock {
+                host_us: -49_000,
+                ..
+            }
+        ) && err.to_string().contains("maps to -49000 us"),
+        "{err}"
+    );
     assert!(out.iter().all(|w| w.t_start_us > 0), "{out:?}");
     assert_eq!(det.refused_windows, 1);
 }

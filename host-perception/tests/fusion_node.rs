@@ -23,9 +23,13 @@ impl EventSource for Scripted {
         _t: TimeUs,
         p: &EventPacket<'_>,
         out: &mut Vec<EventWindow>,
-    ) -> Result<(), String> {
+    ) -> Result<(), subtrack_perception::fusion::EventPacketError> {
         if p.encoding != "evt3" {
-            return Err(format!("encoding {}", p.encoding));
+            return Err(subtrack_perception::fusion::EventPacketError::Unsupported {
+                encoding: p.encoding.clone(),
+                width: p.width,
+                height: p.height,
+            });
         }
         out.extend(self.0.remove(&p.seq).unwrap_or_default());
         Ok(())
@@ -346,7 +350,10 @@ fn bad_inputs_are_errors_and_the_node_goes_on() {
     let mut p = packet(1);
     p.encoding = "mono".into();
     let e = n.push(Input::Events(0, &p), &mut out).unwrap_err();
-    assert!(e.to_string().contains("seq 1"), "{e}");
+    assert!(
+        e.to_string().contains("seq 1") && e.to_string().contains("unsupported encoding `mono`"),
+        "{e}"
+    );
     n.push(Input::Cloud(P, &cloud(P, &[VEST])), &mut out)
         .unwrap();
     // A scan older than the last one is dropped and counted.

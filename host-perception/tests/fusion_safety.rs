@@ -28,7 +28,7 @@ impl EventSource for Queued {
         _t: TimeUs,
         _p: &EventPacket<'_>,
         out: &mut Vec<EventWindow>,
-    ) -> Result<(), String> {
+    ) -> Result<(), subtrack_perception::fusion::EventPacketError> {
         out.append(&mut self.0.borrow_mut());
         Ok(())
     }

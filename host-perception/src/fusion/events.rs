@@ -14,7 +14,8 @@ use super::EventSource;
 use super::align::EventWindow;
 use crate::events::cluster::JoinConfig;
 use crate::events::detector::{Detector, DetectorConfig, Window};
-use crate::events::{AnyDecoder, Event, EventSink, Geometry};
+use crate::events::filter::ConfigError;
+use crate::events::{AnyDecoder, DecodeError, Event, EventSink, Geometry};
 use crate::ros::EventPacket;
 use subtrack_core::ImageCentroid;
 use subtrack_core::TimeUs;
@@ -129,14 +130,13 @@ impl ClockMap {
 
     /// Camera time `cam_us` on the host's clock; an error when it would fall before the
     /// host clock's zero or past its range (the offset is then wrong, not the time).
-    pub fn map(&self, cam_us: u64) -> Result<TimeUs, String> {
+    pub fn map(&self, cam_us: u64) -> Result<TimeUs, EventPacketError> {
         let off = self.offset_us().unwrap_or(0);
         let t = i128::from(cam_us) + off;
-        u64::try_from(t).map_err(|_| {
-            format!(
-                "camera time {cam_us} us maps to {t} us on the host clock (offset {off} us): \
-                 the packets' header stamps are inconsistent with their events"
-            )
+        u64::try_from(t).map_err(|_| EventPacketError::Clock {
+            cam_us,
+            host_us: t,
+            offset_us: off,
         })
     }
 
@@ -145,6 +145,41 @@ impl ClockMap {
         self.samples.clear();
         self.last_cam = None;
     }
+}
+
+/// Why an event packet, or a window it closed, could not be used.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum EventPacketError {
+    /// No decoder for the packet's encoding and geometry.
+    #[error("unsupported encoding `{encoding}` or geometry {width}x{height}")]
+    Unsupported {
+        /// The packet's `encoding` field.
+        encoding: String,
+        /// Its width.
+        width: u32,
+        /// Its height.
+        height: u32,
+    },
+    /// The detector refused the configured settings for this geometry.
+    #[error("event detector settings: {0}")]
+    Settings(#[from] ConfigError),
+    /// The packet's event words are damaged.
+    #[error("{0}")]
+    Decode(#[from] DecodeError),
+    /// A window's camera time maps before the host clock's zero or past its range.
+    #[error(
+        "camera time {cam_us} us maps to {host_us} us on the host clock (offset {offset_us} us): \
+         the packets' header stamps are inconsistent with their events"
+    )]
+    Clock {
+        /// The camera time.
+        cam_us: u64,
+        /// Where it maps.
+        host_us: i128,
+        /// The offset host − camera.
+        offset_us: i128,
+    },
 }
 
 type Pending = Vec<(u64, u64, Vec<ImageCentroid>)>;
@@ -187,7 +222,7 @@ impl PacketDetector {
 
     /// Maps the pending windows onto the host clock into `out`; the first window that
     /// cannot be mapped is the error (the others are still delivered).
-    fn drain(&mut self, out: &mut Vec<EventWindow>) -> Result<(), String> {
+    fn drain(&mut self, out: &mut Vec<EventWindow>) -> Result<(), EventPacketError> {
         let mut first_err = None;
         for (a, b, c) in std::mem::take(&mut self.windows) {
             match (self.clock.map(a), self.clock.map(b)) {
@@ -206,19 +241,18 @@ impl PacketDetector {
     }
 
     /// Makes the decoder and detector for `packet`'s encoding and geometry.
-    fn start(&mut self, packet: &EventPacket<'_>) -> Result<(), String> {
+    fn start(&mut self, packet: &EventPacket<'_>) -> Result<(), EventPacketError> {
         let dec = AnyDecoder::for_ros_packets(&packet.encoding, packet.width, packet.height)
-            .ok_or_else(|| {
-                format!(
-                    "unsupported encoding `{}` or geometry {}x{}",
-                    packet.encoding, packet.width, packet.height
-                )
+            .ok_or_else(|| EventPacketError::Unsupported {
+                encoding: packet.encoding.clone(),
+                width: packet.width,
+                height: packet.height,
             })?;
         let mut cfg = DetectorConfig::new(dec.geometry());
         cfg.filter = self.params.filter;
         cfg.cluster = self.params.cluster;
         cfg.window_us = self.params.window_us;
-        let det = Detector::new(&cfg).map_err(|e| e.to_string())?;
+        let det = Detector::new(&cfg)?;
         self.state = Some((
             dec,
             det,
@@ -285,7 +319,7 @@ impl EventSource for PacketDetector {
         t_us: TimeUs,
         packet: &EventPacket<'_>,
         out: &mut Vec<EventWindow>,
-    ) -> Result<(), String> {
+    ) -> Result<(), EventPacketError> {
         let changed = self.state.as_ref().is_some_and(|(_, _, enc, w, h)| {
             *enc != packet.encoding || *w != packet.width || *h != packet.height
         });
@@ -301,8 +335,13 @@ impl EventSource for PacketDetector {
         if self.state.is_none() {
             self.start(packet)?;
         }
+        // `start` set the decoder or returned its error.
         let Some((dec, det, ..)) = self.state.as_mut() else {
-            return Err("event decoder missing".into());
+            return Err(EventPacketError::Unsupported {
+                encoding: packet.encoding.clone(),
+                width: packet.width,
+                height: packet.height,
+            });
         };
         let mut sink = Sink {
             det,
@@ -318,7 +357,7 @@ impl EventSource for PacketDetector {
             self.clock.observe(f, t_us);
         }
         let mapped = self.drain(out);
-        r.map_err(|e| e.to_string())?;
+        r?;
         mapped
     }
 

@@ -22,7 +22,7 @@ pub mod guard;
 
 pub use align::{EventWindow, PoseHistory, WindowQueue};
 pub use control::{Command, ControlOutput, Controller, NmpcController, Pursuit};
-pub use events::{EventParams, PacketDetector};
+pub use events::{EventPacketError, EventParams, PacketDetector};
 pub use guard::{GuardOutcome, GuardParams};
 
 use crate::lidar::{self, CloudError, Cluster, FilterStats, KeptPoint, LidarDetector, LidarParams};
@@ -45,7 +45,7 @@ pub trait EventSource {
         t_us: TimeUs,
         packet: &EventPacket<'_>,
         out: &mut Vec<EventWindow>,
-    ) -> Result<(), String>;
+    ) -> Result<(), EventPacketError>;
     /// Ends the stream, appending the last (partial) window if any.
     fn flush(&mut self, out: &mut Vec<EventWindow>);
 }
@@ -62,14 +62,15 @@ pub enum FusionError {
         source: CloudError,
     },
     /// The event source refused a packet.
-    #[error("event packet seq {seq} at {t_us} us: {message}")]
+    #[error("event packet seq {seq} at {t_us} us: {source}")]
     Events {
         /// Stamp of the packet.
         t_us: TimeUs,
         /// Its sequence number.
         seq: u64,
         /// Why.
-        message: String,
+        #[source]
+        source: EventPacketError,
     },
     /// A core stage refused its input.
     #[error("{stage} at {t_us} us: {source}")]
@@ -389,10 +390,10 @@ impl<E: EventSource, C: Controller> FusionNode<E, C> {
                 let r = self.events.push_packet(t, packet, &mut self.new_windows);
                 self.times.events += t0.elapsed();
                 self.take_windows();
-                r.map_err(|message| FusionError::Events {
+                r.map_err(|source| FusionError::Events {
                     t_us: t,
                     seq: packet.seq,
-                    message,
+                    source,
                 })?;
             }
             Input::Cloud(t, cloud) => {
