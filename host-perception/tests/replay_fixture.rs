@@ -60,8 +60,8 @@ fn targets(out: &[u8]) -> Vec<(u64, [f64; 3])> {
     for m in mcap::MessageStream::new(out).unwrap() {
         let m = m.unwrap();
         if m.channel.topic == "/subtrack/target" {
-            let u = <foxglove::schemas::SceneUpdate as foxglove::Decode>::decode(&m.data[..])
-                .unwrap();
+            let u =
+                <foxglove::schemas::SceneUpdate as foxglove::Decode>::decode(&m.data[..]).unwrap();
             if let Some(s) = u.entities[0].spheres.first() {
                 let p = s.pose.unwrap().position.unwrap();
                 v.push((m.log_time / 1000, [p.x, p.y, p.z]));

@@ -331,7 +331,11 @@ fn replay_runs_on_a_bag_written_by_rosbags() {
     let topics = sum["topics"].as_object().unwrap();
     assert_eq!(topics.len(), expect.len(), "{topics:?}");
     for (t, schema) in expect {
-        let enc = if schema.starts_with("foxglove.") { ("protobuf", "protobuf") } else { ("jsonschema", "json") };
+        let enc = if schema.starts_with("foxglove.") {
+            ("protobuf", "protobuf")
+        } else {
+            ("jsonschema", "json")
+        };
         assert_eq!(topics[t]["schema"], schema, "{t}");
         assert_eq!(topics[t]["schema_encoding"], enc.0, "{t}");
         assert_eq!(topics[t]["message_encoding"], enc.1, "{t}");
