@@ -47,24 +47,8 @@ fn bag_check(files: &[&Path]) -> Vec<Value> {
 }
 
 fn foxglove_check(files: &[&Path]) -> Vec<Value> {
-    let dir = workspace().join("tests-py/foxglove");
-    let lock = std::fs::File::create(dir.join(".install.lock")).unwrap();
-    lock.lock().unwrap();
-    if !dir.join("node_modules/.package-lock.json").exists() {
-        let out = Command::new("npm")
-            .args(["ci", "--no-audit", "--no-fund"])
-            .current_dir(&dir)
-            .output()
-            .expect("npm (Node.js) is needed for the Foxglove schema validator");
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-    }
-    drop(lock);
     let out = Command::new("node")
-        .arg(dir.join("validate.mjs"))
+        .arg(subtrack_testkit::foxglove_validator())
         .args(files)
         .output()
         .expect("node");

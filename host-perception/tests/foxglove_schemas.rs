@@ -13,35 +13,10 @@ use subtrack_core::nmpc::NmpcParams;
 use subtrack_perception::fusion::{NmpcController, PacketDetector};
 use subtrack_perception::replay::{McapLogWriter, ReplayConfig, replay_with};
 
-fn validator_dir() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../tests-py/foxglove")
-}
-
-/// Installs the validator's pinned packages (`npm ci`) once, under a lock.
-fn validator() -> PathBuf {
-    let dir = validator_dir();
-    let lock = std::fs::File::create(dir.join(".install.lock")).unwrap();
-    lock.lock().unwrap();
-    if !dir.join("node_modules/.package-lock.json").exists() {
-        let out = Command::new("npm")
-            .args(["ci", "--no-audit", "--no-fund"])
-            .current_dir(&dir)
-            .output()
-            .expect("npm (Node.js) is needed for the Foxglove schema validator");
-        assert!(
-            out.status.success(),
-            "npm ci in {}: {}",
-            dir.display(),
-            String::from_utf8_lossy(&out.stderr)
-        );
-    }
-    dir.join("validate.mjs")
-}
-
 /// Runs the validator on `files`; returns its exit status and one summary per file.
 fn validate(files: &[&Path]) -> (bool, Vec<Value>) {
     let out = Command::new("node")
-        .arg(validator())
+        .arg(subtrack_testkit::foxglove_validator())
         .args(files)
         .output()
         .expect("node");

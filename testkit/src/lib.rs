@@ -40,6 +40,46 @@ pub fn ouster_python() -> PathBuf {
     })
 }
 
+/// The independent Foxglove schema validator, `tests-py/foxglove/validate.mjs` (run it
+/// with `node`): its pinned npm packages (`@foxglove/schemas`, ajv, …) are installed by
+/// `npm ci` the first time and again whenever `package-lock.json` changes; a lock file
+/// serialises concurrent tests.
+pub fn foxglove_validator() -> PathBuf {
+    let dir = workspace_root().join("tests-py/foxglove");
+    let lock_file = dir.join("package-lock.json");
+    let wanted = fs::read_to_string(&lock_file)
+        .unwrap_or_else(|e| panic!("cannot read {}: {e}", lock_file.display()));
+    let stamp = dir.join("node_modules/.subtrack-package-lock");
+    let current = || fs::read_to_string(&stamp).is_ok_and(|s| s == wanted);
+    if !current() {
+        let lock_path = dir.join(".install.lock");
+        let lock = File::create(&lock_path)
+            .unwrap_or_else(|e| panic!("cannot create {}: {e}", lock_path.display()));
+        lock.lock()
+            .unwrap_or_else(|e| panic!("cannot lock {}: {e}", lock_path.display()));
+        if !current() {
+            eprintln!("subtrack-testkit: npm ci in {} (once)", dir.display());
+            let status = Command::new("npm")
+                .args(["ci", "--no-audit", "--no-fund"])
+                .current_dir(&dir)
+                .status()
+                .unwrap_or_else(|e| {
+                    panic!(
+                        "cannot run npm ci: {e} (the Foxglove schema check needs Node.js and npm)"
+                    )
+                });
+            assert!(
+                status.success(),
+                "npm ci in {} exited with {status}",
+                dir.display()
+            );
+            fs::write(&stamp, &wanted)
+                .unwrap_or_else(|e| panic!("cannot write {}: {e}", stamp.display()));
+        }
+    }
+    dir.join("validate.mjs")
+}
+
 /// One virtual environment of Python peers, relative to the workspace root.
 struct PythonEnv {
     /// The variable that names an interpreter to use instead.
