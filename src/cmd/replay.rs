@@ -122,7 +122,6 @@ pub fn run(args: Args, cfg: &RobotConfig) -> Result<()> {
     rc.copy_inputs = args.copy_inputs;
     rc.summary_json = args.summary.clone();
     rc.lidar_layout = Some((u32::from(cfg.lidar.channels), u32::from(cfg.lidar.columns)));
-    rc.lidar_layout = Some((u32::from(cfg.lidar.channels), u32::from(cfg.lidar.columns)));
     if let Some(t) = args.events_topic {
         rc.events_topic = t;
     }
