@@ -63,8 +63,8 @@ fn main() -> ExitCode {
     let result = RobotConfig::load(cli.config.as_deref())
         .map_err(anyhow::Error::from)
         .and_then(|cfg| match cli.command {
-            Command::Demo(a) => cmd::demo::run(a),
-            Command::Sim(a) => cmd::sim::run(a, &cfg),
+            Command::Demo(a) => cmd::demo::run(a, cli.config.as_deref()),
+            Command::Sim(a) => cmd::sim::run(a, &cfg, cli.config.as_deref()),
             Command::Replay(a) => cmd::replay::run(a, &cfg),
             Command::Events(c) => cmd::events::run(c, &cfg),
             Command::Lidar(c) => cmd::lidar::run(c, &cfg),

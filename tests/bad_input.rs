@@ -239,6 +239,10 @@ fn write_inputs(dir: &Path) -> Vec<(&'static str, Vec<u8>)> {
             b"[mavlink]\nautopilot_component_id = 0\n".to_vec(),
         ),
         ("horizon.toml", b"[nmpc]\nhorizon_s = 3.0\n".to_vec()),
+        (
+            "standoff.toml",
+            b"[fusion]\nstandoff = 3.0\nfollow_distance = 3.5\n".to_vec(),
+        ),
         // A header-less EVT 3.0 stream whose first word's low byte is 0x25 ('%').
         (
             "percent.raw",
@@ -266,6 +270,19 @@ fn write_inputs(dir: &Path) -> Vec<(&'static str, Vec<u8>)> {
 
 fn cases() -> Vec<Case> {
     vec![
+        // 16: a configuration the simulation would not read is refused by name.
+        case(
+            "demo --config",
+            &["--config", "standoff.toml", "demo", "--out", "d"],
+            2,
+            "does not read a configuration",
+        ),
+        case(
+            "sim --config",
+            &["--config", "standoff.toml", "sim", "--scenario", "demo"],
+            2,
+            "drop --config",
+        ),
         // 19: an external autopilot that never answers is named, after 10 s, not 64.
         case(
             "sim --autopilot, nothing there",

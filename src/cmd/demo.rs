@@ -19,8 +19,10 @@ pub struct Args {
     record_points: String,
 }
 
-/// Runs the demo scenario and prints its metrics.
-pub fn run(args: Args) -> anyhow::Result<()> {
+/// Runs the demo scenario and prints its metrics. `config` is refused by name: the
+/// simulator runs the shipped defaults, which its thresholds are set for.
+pub fn run(args: Args, config: Option<&std::path::Path>) -> anyhow::Result<()> {
+    super::sim::refuse_config("demo", config)?;
     let scn = scenario::by_name("demo").context("the demo scenario is missing")?;
     errln!("subtrack demo: {} (seed {})", scn.description, args.seed);
     let points = super::sim::record_points(&args.record_points)?;

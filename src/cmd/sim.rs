@@ -56,8 +56,27 @@ pub fn print_checks(out: &harness::RunOutcome) -> std::io::Result<()> {
     Ok(())
 }
 
-/// Runs the chosen scenario (or lists them); `cfg` sets the link to an external autopilot.
-pub fn run(args: Args, cfg: &RobotConfig) -> anyhow::Result<()> {
+/// Refuses `--config` by name for a simulation that would not read it: the simulated
+/// robot, sensors and pipeline run the shipped defaults, which the scenarios' thresholds
+/// are set for (an ignored configuration would look applied).
+pub fn refuse_config(command: &str, config: Option<&std::path::Path>) -> anyhow::Result<()> {
+    match config {
+        Some(c) => Err(crate::output::usage(format!(
+            "{command} simulates the paper's robot with the shipped defaults and does not read \
+             a configuration (only `sim --autopilot` reads its [mavlink] and [autopilot]); drop \
+             --config {}",
+            c.display()
+        ))),
+        None => Ok(()),
+    }
+}
+
+/// Runs the chosen scenario (or lists them); `cfg` sets the link to an external autopilot,
+/// and `config` (the file it came from) is refused without one.
+pub fn run(args: Args, cfg: &RobotConfig, config: Option<&std::path::Path>) -> anyhow::Result<()> {
+    if args.autopilot.is_none() && !args.list {
+        refuse_config("sim", config)?;
+    }
     if args.list {
         for s in scenario::all() {
             outln!(
