@@ -17,9 +17,10 @@ use crate::ros::{CdrError, CdrReader};
 use subtrack_core::frames::{CameraMount, LidarMount, SensorRig};
 use subtrack_core::{Point3, wrap_angle};
 
-/// One static transform: `child`'s origin and axes in `parent`.
+/// One transform of a frame tree (`/tf_static`, `/tf`): `child`'s origin and axes in
+/// `parent`.
 #[derive(Debug, Clone, PartialEq)]
-pub struct StaticTransform {
+pub struct Transform {
     /// Parent frame.
     pub parent: String,
     /// Child frame.
@@ -39,7 +40,8 @@ pub struct Rigid {
     pub q: [f64; 4],
 }
 
-fn qmul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
+/// The quaternion product `a·b` (x, y, z, w).
+pub(crate) fn quat_mul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
     let [ax, ay, az, aw] = a;
     let [bx, by, bz, bw] = b;
     [
@@ -50,9 +52,10 @@ fn qmul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
     ]
 }
 
-fn rotate(q: [f64; 4], v: [f64; 3]) -> [f64; 3] {
-    let p = qmul(
-        qmul(q, [v[0], v[1], v[2], 0.0]),
+/// `v` rotated by the unit quaternion `q`.
+pub(crate) fn rotate(q: [f64; 4], v: [f64; 3]) -> [f64; 3] {
+    let p = quat_mul(
+        quat_mul(q, [v[0], v[1], v[2], 0.0]),
         [-q[0], -q[1], -q[2], q[3]],
     );
     [p[0], p[1], p[2]]
@@ -70,7 +73,7 @@ impl Rigid {
         let r = rotate(self.q, b.t);
         Rigid {
             t: [self.t[0] + r[0], self.t[1] + r[1], self.t[2] + r[2]],
-            q: qmul(self.q, b.q),
+            q: quat_mul(self.q, b.q),
         }
     }
 
@@ -91,7 +94,7 @@ impl Rigid {
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct StaticTf {
     /// Every transform, the latest per child frame.
-    pub transforms: Vec<StaticTransform>,
+    pub transforms: Vec<Transform>,
 }
 
 fn read_string(r: &mut CdrReader<'_>, field: &'static str) -> Result<String, CdrError> {
@@ -111,7 +114,7 @@ impl StaticTf {
             let child = read_string(&mut r, "child_frame_id")?;
             let translation = r.f64_array::<3>("transform.translation")?;
             let rotation = r.f64_array::<4>("transform.rotation")?;
-            let t = StaticTransform {
+            let t = Transform {
                 parent: parent.trim_start_matches('/').to_owned(),
                 child: child.trim_start_matches('/').to_owned(),
                 translation,
@@ -241,13 +244,13 @@ mod tests {
     fn os_lidar_through_os_sensor() {
         let tf = StaticTf {
             transforms: vec![
-                StaticTransform {
+                Transform {
                     parent: "base_link".into(),
                     child: "os_sensor".into(),
                     translation: [0.1, 0.0, 0.55],
                     rotation: yaw_q(0.0),
                 },
-                StaticTransform {
+                Transform {
                     parent: "os_sensor".into(),
                     child: "os_lidar".into(),
                     translation: [0.0, 0.0, 0.036_18],

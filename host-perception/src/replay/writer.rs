@@ -312,29 +312,8 @@ pub mod frame {
 /// 36.18 mm; another OS0 revision reports 38.195 mm).
 pub const OS0_LIDAR_Z_M: f64 = 0.036_18;
 
-/// One transform of the frame tree: `child` in `parent`.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Transform {
-    /// Parent frame.
-    pub parent: String,
-    /// Child frame.
-    pub child: String,
-    /// Child origin in the parent, metres.
-    pub translation: [f64; 3],
-    /// Child axes in the parent, quaternion x, y, z, w.
-    pub rotation: [f64; 4],
-}
-
-fn quat_mul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
-    let [ax, ay, az, aw] = a;
-    let [bx, by, bz, bw] = b;
-    [
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-        aw * bw - ax * bx - ay * by - az * bz,
-    ]
-}
+pub use super::tf::Transform;
+use super::tf::quat_mul;
 
 fn yaw_q(yaw: f64) -> [f64; 4] {
     let (s, c) = (yaw * 0.5).sin_cos();
@@ -435,14 +414,7 @@ impl FrameTree {
 mod tests {
     use super::*;
 
-    /// Rotates `v` by `q`.
-    fn rotate(q: [f64; 4], v: [f64; 3]) -> [f64; 3] {
-        let p = quat_mul(
-            quat_mul(q, [v[0], v[1], v[2], 0.0]),
-            [-q[0], -q[1], -q[2], q[3]],
-        );
-        [p[0], p[1], p[2]]
-    }
+    use crate::replay::tf::rotate;
 
     #[test]
     fn quantized_coordinates_stay_within_their_step() {
