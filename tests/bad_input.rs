@@ -730,3 +730,59 @@ fn sigint_during_replay_leaves_a_valid_output() {
     assert_eq!(std::fs::read(dir.join("long.mcap")).unwrap(), log);
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// SIGINT during `demo` stops the simulation at its next tick and finishes run.mcap
+/// (with the report and metrics) instead of leaving only a temporary file: exit 130.
+#[test]
+fn sigint_during_demo_finishes_run_mcap() {
+    let dir = std::env::temp_dir().join(format!("subtrack-sigint-demo-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut child = Command::new(BIN)
+        .args(["demo", "--out", "d", "--record-points", "none"])
+        .current_dir(&dir)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Interrupt once the log is being written, long before the 64 s route ends.
+    let t0 = Instant::now();
+    loop {
+        let tmp = std::fs::read_dir(dir.join("d")).ok().and_then(|d| {
+            d.filter_map(|e| e.ok())
+                .find(|e| e.file_name().to_string_lossy().starts_with(".run.mcap."))
+        });
+        if tmp.is_some_and(|e| e.metadata().is_ok_and(|m| m.len() > 100_000)) {
+            break;
+        }
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "demo ended before the interrupt"
+        );
+        assert!(t0.elapsed() < CAP, "no run.mcap appeared");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let killed = Command::new("sh")
+        .args(["-c", &format!("kill -INT {}", child.id())])
+        .status()
+        .unwrap();
+    assert!(killed.success());
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(130), "{stderr}");
+    assert!(stderr.contains("stopped by SIGINT at"), "{stderr}");
+    let written = std::fs::read(dir.join("d/run.mcap")).unwrap();
+    let mut r = LogReader::new(Cursor::new(&written), written.len() as u64);
+    let mut n = 0;
+    while r.next_message().unwrap().is_some() {
+        n += 1;
+    }
+    assert!(
+        n > 0 && r.damage.is_empty() && r.stopped.is_none(),
+        "{n} messages, {:?} {:?}",
+        r.damage,
+        r.stopped
+    );
+    assert!(dir.join("d/metrics.json").exists() && dir.join("d/report.svg").exists());
+    std::fs::remove_dir_all(&dir).unwrap();
+}

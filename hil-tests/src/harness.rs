@@ -107,6 +107,23 @@ pub enum SimError {
     },
 }
 
+/// The flag that stops every simulation of this process at its next tick (the CLI sets
+/// it from SIGINT); the run then ends as if its scenario were that long, its log is
+/// finished and [`RunOutcome::interrupted_at_s`] says when.
+static STOP: std::sync::OnceLock<std::sync::Arc<std::sync::atomic::AtomicBool>> =
+    std::sync::OnceLock::new();
+
+/// Makes `flag` the stop flag of every simulation of this process (once; later calls are
+/// ignored).
+pub fn set_stop_flag(flag: std::sync::Arc<std::sync::atomic::AtomicBool>) {
+    let _ = STOP.set(flag);
+}
+
+fn stop_requested() -> bool {
+    STOP.get()
+        .is_some_and(|f| f.load(std::sync::atomic::Ordering::Relaxed))
+}
+
 /// How long a run against an external autopilot waits for its first HEARTBEAT (PX4 and
 /// ArduPilot send one a second) before it stops with [`SimError::NoAutopilot`].
 pub const NO_AUTOPILOT_TIMEOUT_US: u64 = 10_000_000;
@@ -168,6 +185,8 @@ pub struct RunOutcome {
     pub log: Option<Vec<u8>>,
     /// Every event of the MAVLink link, with its simulation time in seconds.
     pub link_events: Vec<(f64, String)>,
+    /// Simulation time at which the stop flag ended the run early ([`set_stop_flag`]).
+    pub interrupted_at_s: Option<f64>,
 }
 
 impl RunOutcome {
@@ -842,9 +861,14 @@ fn run_with(
         };
     push_tick(&mut ticks, &mut truth, 0, &plant);
 
+    let mut interrupted_at_s = None;
     for tick in 0..n_ticks {
         let t_us = tick * TICK_US;
         let t = t_us as f64 * 1e-6;
+        if stop_requested() {
+            interrupted_at_s = Some(t);
+            break;
+        }
         // Faults on the autopilot and odometry.
         let silent = active(&scn.faults, t, |f| match f {
             Fault::LinkLoss(a, b) => Some((*a, *b)),
@@ -1292,6 +1316,7 @@ fn run_with(
         markers,
         log,
         link_events: link_log,
+        interrupted_at_s,
     })
 }
 

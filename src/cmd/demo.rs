@@ -26,6 +26,7 @@ pub fn run(args: Args, config: Option<&std::path::Path>) -> anyhow::Result<()> {
     let scn = scenario::by_name("demo").context("the demo scenario is missing")?;
     errln!("subtrack demo: {} (seed {})", scn.description, args.seed);
     let points = super::sim::record_points(&args.record_points)?;
+    super::sim::stop_on_sigint()?;
     let out = harness::run_to_dir_with(&scn, args.seed, &args.out, points)
         .with_context(|| format!("simulating into {}", args.out.display()))?;
     out!("{}", out.metrics.table(Some(&out.timing)))?;
@@ -34,6 +35,8 @@ pub fn run(args: Args, config: Option<&std::path::Path>) -> anyhow::Result<()> {
         "\nwrote {0}/run.mcap (replay: subtrack replay {0}/run.mcap --out {0}/replay.mcap), {0}/report.svg, {0}/metrics.json",
         args.out.display()
     )?;
-    anyhow::ensure!(out.passed(), "the demo missed its thresholds (see above)");
-    Ok(())
+    if out.interrupted_at_s.is_none() {
+        anyhow::ensure!(out.passed(), "the demo missed its thresholds (see above)");
+    }
+    super::sim::verdict(&out, "the demo")
 }

@@ -71,6 +71,31 @@ pub fn refuse_config(command: &str, config: Option<&std::path::Path>) -> anyhow:
     }
 }
 
+/// Stops the simulations at their next tick on SIGINT (a second SIGINT kills): the run
+/// ends there with its files finished, instead of losing run.mcap.
+pub fn stop_on_sigint() -> anyhow::Result<()> {
+    use signal_hook::consts::SIGINT;
+    let flag = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    signal_hook::flag::register_conditional_default(SIGINT, flag.clone())
+        .and_then(|_| signal_hook::flag::register(SIGINT, flag.clone()))
+        .context("installing the SIGINT handler")?;
+    harness::set_stop_flag(flag);
+    Ok(())
+}
+
+/// The run's result: its checks, or exit 130 when SIGINT ended it early (the checks of a
+/// cut run say nothing).
+pub fn verdict(out: &harness::RunOutcome, what: &str) -> anyhow::Result<()> {
+    if let Some(t) = out.interrupted_at_s {
+        return Err(crate::output::interrupted(format!(
+            "{what} stopped by SIGINT at {t:.1} s of simulated time; its files are complete up to there"
+        )));
+    }
+    let failed = out.checks.iter().filter(|c| !c.ok).count();
+    anyhow::ensure!(failed == 0, "{failed} check(s) failed");
+    Ok(())
+}
+
 /// Runs the chosen scenario (or lists them); `cfg` sets the link to an external autopilot,
 /// and `config` (the file it came from) is refused without one.
 pub fn run(args: Args, cfg: &RobotConfig, config: Option<&std::path::Path>) -> anyhow::Result<()> {
@@ -89,6 +114,7 @@ pub fn run(args: Args, cfg: &RobotConfig, config: Option<&std::path::Path>) -> a
         return Ok(());
     }
     let name = args.scenario.context("--scenario NAME is required")?;
+    stop_on_sigint()?;
     let scn = scenario::by_name(&name).with_context(|| {
         let names: Vec<String> = scenario::all().into_iter().map(|s| s.name).collect();
         format!("no scenario '{name}'; known: {}", names.join(", "))
@@ -128,7 +154,5 @@ pub fn run(args: Args, cfg: &RobotConfig, config: Option<&std::path::Path>) -> a
             dir.display()
         )?;
     }
-    let failed = out.checks.iter().filter(|c| !c.ok).count();
-    anyhow::ensure!(failed == 0, "{failed} check(s) failed");
-    Ok(())
+    verdict(&out, &name)
 }
