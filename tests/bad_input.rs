@@ -675,7 +675,7 @@ fn sigint_during_replay_leaves_a_valid_output() {
     let (log, _) = write_scene(Cursor::new(Vec::new()), &p, &default_rig()).unwrap();
     let log = log.into_inner();
     std::fs::write(dir.join("long.mcap"), &log).unwrap();
-    let mut child = Command::new(BIN)
+    let child = Command::new(BIN)
         .args(["replay", "long.mcap", "--out", "out.mcap"])
         .current_dir(&dir)
         .stdout(Stdio::null())
@@ -684,49 +684,11 @@ fn sigint_during_replay_leaves_a_valid_output() {
         .unwrap();
     // Interrupt once the first output chunk is on disk (messages are flowing), long
     // before the end of the 12 s log.
-    let t0 = Instant::now();
-    loop {
-        let tmp = std::fs::read_dir(&dir)
-            .unwrap()
-            .filter_map(|e| e.ok())
-            .find(|e| e.file_name().to_string_lossy().starts_with(".out.mcap."));
-        if tmp.is_some_and(|e| e.metadata().is_ok_and(|m| m.len() > 2000)) {
-            break;
-        }
-        assert!(
-            child.try_wait().unwrap().is_none(),
-            "replay ended before the interrupt"
-        );
-        assert!(t0.elapsed() < CAP, "no output appeared");
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    // The shell's own `kill`: no procps needed.
-    let killed = Command::new("sh")
-        .args(["-c", &format!("kill -INT {}", child.id())])
-        .status()
-        .unwrap();
-    assert!(killed.success());
-    let t0 = Instant::now();
-    while child.try_wait().unwrap().is_none() {
-        assert!(t0.elapsed() < CAP, "replay did not stop after SIGINT");
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    let out = child.wait_with_output().unwrap();
+    let out = interrupt_once_written(child, &dir, ".out.mcap.", 2000);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(130), "{stderr}");
     assert!(stderr.contains("interrupted"), "{stderr}");
-    let written = std::fs::read(dir.join("out.mcap")).unwrap();
-    let mut r = LogReader::new(Cursor::new(&written), written.len() as u64);
-    let mut n = 0;
-    while r.next_message().unwrap().is_some() {
-        n += 1;
-    }
-    assert!(
-        n > 0 && r.damage.is_empty() && r.stopped.is_none(),
-        "{n} messages, {:?} {:?}",
-        r.damage,
-        r.stopped
-    );
+    assert_reads_clean(&dir.join("out.mcap"));
     assert_eq!(std::fs::read(dir.join("long.mcap")).unwrap(), log);
     std::fs::remove_dir_all(&dir).unwrap();
 }
@@ -738,7 +700,7 @@ fn sigint_during_demo_finishes_run_mcap() {
     let dir = std::env::temp_dir().join(format!("subtrack-sigint-demo-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
-    let mut child = Command::new(BIN)
+    let child = Command::new(BIN)
         .args(["demo", "--out", "d", "--record-points", "none"])
         .current_dir(&dir)
         .stdout(Stdio::null())
@@ -746,32 +708,56 @@ fn sigint_during_demo_finishes_run_mcap() {
         .spawn()
         .unwrap();
     // Interrupt once the log is being written, long before the 64 s route ends.
+    let out = interrupt_once_written(child, &dir.join("d"), ".run.mcap.", 100_000);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(130), "{stderr}");
+    assert!(stderr.contains("stopped by SIGINT at"), "{stderr}");
+    assert_reads_clean(&dir.join("d/run.mcap"));
+    assert!(dir.join("d/metrics.json").exists() && dir.join("d/report.svg").exists());
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// Sends SIGINT to `child` once a temporary output in `dir` whose name starts with
+/// `prefix` holds more than `min_len` bytes (the command is writing), and waits for it.
+fn interrupt_once_written(
+    mut child: std::process::Child,
+    dir: &Path,
+    prefix: &str,
+    min_len: u64,
+) -> std::process::Output {
     let t0 = Instant::now();
     loop {
-        let tmp = std::fs::read_dir(dir.join("d")).ok().and_then(|d| {
+        let tmp = std::fs::read_dir(dir).ok().and_then(|d| {
             d.filter_map(|e| e.ok())
-                .find(|e| e.file_name().to_string_lossy().starts_with(".run.mcap."))
+                .find(|e| e.file_name().to_string_lossy().starts_with(prefix))
         });
-        if tmp.is_some_and(|e| e.metadata().is_ok_and(|m| m.len() > 100_000)) {
+        if tmp.is_some_and(|e| e.metadata().is_ok_and(|m| m.len() > min_len)) {
             break;
         }
         assert!(
             child.try_wait().unwrap().is_none(),
-            "demo ended before the interrupt"
+            "the command ended before the interrupt"
         );
-        assert!(t0.elapsed() < CAP, "no run.mcap appeared");
+        assert!(t0.elapsed() < CAP, "no {prefix}* output appeared");
         std::thread::sleep(Duration::from_millis(5));
     }
+    // The shell's own `kill`: no procps needed.
     let killed = Command::new("sh")
         .args(["-c", &format!("kill -INT {}", child.id())])
         .status()
         .unwrap();
     assert!(killed.success());
-    let out = child.wait_with_output().unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(130), "{stderr}");
-    assert!(stderr.contains("stopped by SIGINT at"), "{stderr}");
-    let written = std::fs::read(dir.join("d/run.mcap")).unwrap();
+    let t0 = Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        assert!(t0.elapsed() < CAP, "the command did not stop after SIGINT");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    child.wait_with_output().unwrap()
+}
+
+/// Every message of the MCAP file at `path` reads, with no damage and no early stop.
+fn assert_reads_clean(path: &Path) {
+    let written = std::fs::read(path).unwrap();
     let mut r = LogReader::new(Cursor::new(&written), written.len() as u64);
     let mut n = 0;
     while r.next_message().unwrap().is_some() {
@@ -779,10 +765,9 @@ fn sigint_during_demo_finishes_run_mcap() {
     }
     assert!(
         n > 0 && r.damage.is_empty() && r.stopped.is_none(),
-        "{n} messages, {:?} {:?}",
+        "{}: {n} messages, {:?} {:?}",
+        path.display(),
         r.damage,
         r.stopped
     );
-    assert!(dir.join("d/metrics.json").exists() && dir.join("d/report.svg").exists());
-    std::fs::remove_dir_all(&dir).unwrap();
 }
