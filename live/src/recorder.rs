@@ -19,21 +19,9 @@ use subtrack_perception::replay::log::LogReader;
 use subtrack_perception::replay::writer::McapLogWriter;
 use subtrack_perception::ros::CdrWriter;
 
-/// Schema of the outputs recorded as `geometry_msgs/msg/TwistStamped`.
-pub const TWIST_STAMPED: &str = "geometry_msgs/msg/TwistStamped";
-/// Schema of the text outputs (JSON health, link events, the latency summary).
-pub const STRING: &str = "std_msgs/msg/String";
-
-const TWIST_STAMPED_DEF: &str = "std_msgs/Header header\ngeometry_msgs/Twist twist\n\
-================================================================================\n\
-MSG: std_msgs/Header\nbuiltin_interfaces/Time stamp\nstring frame_id\n\
-================================================================================\n\
-MSG: builtin_interfaces/Time\nint32 sec\nuint32 nanosec\n\
-================================================================================\n\
-MSG: geometry_msgs/Twist\nVector3 linear\nVector3 angular\n\
-================================================================================\n\
-MSG: geometry_msgs/Vector3\nfloat64 x\nfloat64 y\nfloat64 z\n";
-const STRING_DEF: &str = "string data\n";
+/// Schemas of the outputs: commands as `TwistStamped`, text (JSON health, link events,
+/// the latency summary) as `String`.
+pub use subtrack_perception::ros::schemas::{STRING, TWIST_STAMPED};
 
 /// When a recording file is closed and the next one begun.
 #[derive(Debug, Clone, PartialEq)]
@@ -144,8 +132,9 @@ impl Recorder {
         self.open.as_ref().map(|o| o.part.as_path())
     }
 
-    /// Records one CDR message of a schema the perception crate defines (the inputs).
-    pub fn input(
+    /// Records one CDR message of a schema the perception crate defines: an input as
+    /// received, or an output (`TwistStamped`, `String`).
+    pub fn record(
         &mut self,
         topic: &str,
         schema: &str,
@@ -159,29 +148,6 @@ impl Recorder {
         o.first_ns.get_or_insert(t_ns);
         o.out
             .write_cdr(topic, schema, t_ns, cdr)
-            .map_err(|e| rec_err(&o.part, e))
-    }
-
-    /// Records one output message (`TwistStamped` or `String`, by `schema`).
-    pub fn output(
-        &mut self,
-        topic: &str,
-        schema: &str,
-        t_ns: u64,
-        cdr: &[u8],
-    ) -> Result<(), LiveError> {
-        self.rotate_if_due(t_ns)?;
-        let Some(o) = self.open.as_mut() else {
-            return Ok(());
-        };
-        o.first_ns.get_or_insert(t_ns);
-        let def = if schema == TWIST_STAMPED {
-            TWIST_STAMPED_DEF
-        } else {
-            STRING_DEF
-        };
-        o.out
-            .write_raw(topic, schema, "ros2msg", def.as_bytes(), "cdr", t_ns, cdr)
             .map_err(|e| rec_err(&o.part, e))
     }
 
@@ -322,8 +288,8 @@ mod tests {
                 })
                 .collect();
             let t = 1_000_000_000 + i * 10_000_000;
-            r.input("/odom", schemas::ODOMETRY, t, &data).unwrap();
-            r.output(
+            r.record("/odom", schemas::ODOMETRY, t, &data).unwrap();
+            r.record(
                 TOPIC,
                 TWIST_STAMPED,
                 t + 1,

@@ -273,7 +273,7 @@ impl Rt<'_> {
         cdr: &[u8],
     ) -> Result<(), LiveError> {
         match self.recorder.as_mut() {
-            Some(r) => r.output(topic, schema, t_ns, cdr),
+            Some(r) => r.record(topic, schema, t_ns, cdr),
             None => Ok(()),
         }
     }
@@ -290,7 +290,7 @@ impl Rt<'_> {
         self.seen[input].0 += 1;
         self.seen[input].1 = Some(Instant::now());
         if let Some(r) = self.recorder.as_mut() {
-            r.input(&topic, schema, log_ns, cdr)?;
+            r.record(&topic, schema, log_ns, cdr)?;
         }
         if let Err(e) = feed(&mut self.node, kind, log_ns, cdr, &mut self.cycles) {
             self.report.faults += 1;

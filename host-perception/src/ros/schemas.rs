@@ -43,6 +43,8 @@ pub const MARKER_ARRAY: &str = "visualization_msgs/msg/MarkerArray";
 pub const STRING: &str = "std_msgs/msg/String";
 /// Schema name of `geometry_msgs/msg/Twist`.
 pub const TWIST: &str = "geometry_msgs/msg/Twist";
+/// `geometry_msgs/msg/TwistStamped`: a stamped command (the flight recorder's outputs).
+pub const TWIST_STAMPED: &str = "geometry_msgs/msg/TwistStamped";
 
 const VECTOR3: &str = dep!("geometry_msgs/Vector3", "float64 x\nfloat64 y\nfloat64 z\n");
 const QUATERNION: &str = dep!(
@@ -189,6 +191,17 @@ pub fn definition(schema: &str) -> Option<String> {
         .concat(),
         TWIST => [
             "geometry_msgs/Vector3 linear\ngeometry_msgs/Vector3 angular\n",
+            VECTOR3,
+        ]
+        .concat(),
+        TWIST_STAMPED => [
+            "std_msgs/Header header\ngeometry_msgs/Twist twist\n",
+            HEADER,
+            TIME,
+            dep!(
+                "geometry_msgs/Twist",
+                "geometry_msgs/Vector3 linear\ngeometry_msgs/Vector3 angular\n"
+            ),
             VECTOR3,
         ]
         .concat(),
