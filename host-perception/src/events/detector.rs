@@ -199,18 +199,14 @@ impl Detector {
     /// unless its other polarity already did.
     #[inline(never)]
     fn list(&mut self, idx: usize, k: usize) {
-        let other = if k >= self.plane {
-            idx
-        } else {
-            idx + self.plane
-        };
-        let listed = self.st.get(other).is_some_and(|o| o.listed(self.stamp));
-        if let Some(h) = self.st.get_mut(k) {
-            h.set_listed();
-        }
-        if !listed {
-            self.active.push(idx as u32);
-        }
+        list(
+            &mut self.st,
+            &mut self.active,
+            self.plane,
+            self.stamp,
+            idx,
+            k,
+        );
     }
 
     /// Takes runs of events (see [`Run`]) in stream order: first touching each run's
@@ -248,14 +244,35 @@ impl Detector {
                 }
                 continue;
             }
-            self.win_events += u64::from(m.count_ones());
-            let (base, q, t) = (y * self.width + x, usize::from(r.p & 1), r.t as u32);
-            let mut m = m;
-            while m != 0 {
-                self.update(base + m.trailing_zeros() as usize, q, t);
-                m &= m - 1;
+            let idx = y * self.width + x;
+            self.win_events += self.update_run(idx, usize::from(r.p & 1), r.t as u32, m);
+        }
+    }
+
+    /// The events of one run inside the sensor: polarity `q` at time `t` on the pixels
+    /// `idx + i` for each set bit `i` of `mask`; returns how many. The settings are
+    /// copied into locals first: the state array's stores could otherwise alias them, and
+    /// the compiler reloaded every one of them for every event. Events are counted in the
+    /// loop: `count_ones` is a dozen instructions on the baseline x86-64 target.
+    #[inline(always)]
+    fn update_run(&mut self, idx: usize, q: usize, t: u32, mask: u32) -> u64 {
+        let (limits, stamp, plane) = (self.limits, self.stamp, self.plane);
+        let (st, active) = (&mut self.st[..], &mut self.active);
+        let off = q * plane;
+        let mut m = mask;
+        let mut n = 0u64;
+        while m != 0 {
+            let i = idx + m.trailing_zeros() as usize;
+            m &= m - 1;
+            n += 1;
+            let Some(h) = st.get_mut(i + off) else {
+                continue;
+            };
+            if h.step(t, stamp, &limits) {
+                list(st, active, plane, stamp, i, i + off);
             }
         }
+        n
     }
 
     /// Takes a slice of events, [`BATCH`] at a time: first touching every event's entry,
@@ -343,6 +360,21 @@ impl Detector {
         } else {
             self.stamp += 1;
         }
+    }
+}
+
+/// The entry `k` of pixel `idx` in the planes `st` (`plane` pixels each) has just locked
+/// in the window with `stamp`: marks it listed, and adds the pixel to `active` unless its
+/// other polarity was listed already.
+#[inline(never)]
+fn list(st: &mut [Half], active: &mut Vec<u32>, plane: usize, stamp: u8, idx: usize, k: usize) {
+    let other = if k >= plane { idx } else { idx + plane };
+    let listed = st.get(other).is_some_and(|o| o.listed(stamp));
+    if let Some(h) = st.get_mut(k) {
+        h.set_listed();
+    }
+    if !listed {
+        active.push(idx as u32);
     }
 }
 

@@ -36,6 +36,17 @@ pub const BLOCK: usize = 32;
 /// can overlap the cache misses of many pixels.
 const RUNS: usize = 8 * BLOCK;
 
+/// Set bits of every 12-bit vector mask, for the fast path's event count.
+static POPCOUNT_12: [u8; 4096] = {
+    let mut t = [0u8; 4096];
+    let mut i = 1;
+    while i < 4096 {
+        t[i] = t[i >> 1] + (i & 1) as u8;
+        i += 1;
+    }
+    t
+};
+
 /// A `TIME_HIGH` this many steps below the previous one is a wrap of the time base.
 pub const WRAP_THRESHOLD: u32 = 2048;
 // The fast path's wrap test `th + WRAP_THRESHOLD <= last` is the exact path's
@@ -225,15 +236,16 @@ impl Decoder {
         let height = u32::from(self.geometry.height);
         let mut r = self.regs;
         // Per type: bit 0 ADDR_X, 1 ADDR_Y, 2 TIME_LOW, 3 TIME_HIGH, 4 VECT_BASE_X,
-        // 5 vector, 6 OTHERS, 7 CONTINUED, 8 not handled here; bits 16..31: the mask of
-        // the word's payload that is an event mask (ADDR_X: bit 0 stands for its x).
+        // 5 vector, 6 OTHERS, 7 CONTINUED, 8 not handled here; bits 9..12: a vector's
+        // step of the base (12 or 8); bits 16..31: the mask of the word's payload that is
+        // an event mask (ADDR_X: bit 0 stands for its x).
         const FLAGS: [u32; 16] = [
             1 << 1,
             1 << 8,
             1 << 0,
             1 << 4,
-            1 << 5 | 0xFFF << 16,
-            1 << 5 | 0xFF << 16,
+            1 << 5 | 12 << 9 | 0xFFF << 16,
+            1 << 5 | 8 << 9 | 0xFF << 16,
             1 << 2,
             1 << 7,
             1 << 3,
@@ -272,7 +284,10 @@ impl Decoder {
             }
             let keep = (is_x | is_vect) & u32::from(mask != 0);
             n += keep as usize;
-            events += mask.count_ones() & keep.wrapping_neg();
+            // A table, not `count_ones`: the baseline x86-64 target has no `popcnt`, and
+            // its software fallback was a dozen instructions per word. Every word but
+            // ADDR_X and the vectors has a mask of 0.
+            events += u32::from(POPCOUNT_12[mask as usize & 0xFFF]);
             // Faults, unhandled words and time wraps send the block to the exact path:
             // an x, a y or a vector's last event outside the sensor, a backwards TIME_HIGH.
             let is_y = (f >> 1) & 1;
@@ -301,8 +316,7 @@ impl Decoder {
             let is_vb = f & 16 != 0;
             r.base_x = if is_vb { v11 } else { r.base_x };
             r.vect_p = if is_vb { bit11 as u8 } else { r.vect_p };
-            let step = (f >> 16).count_ones() & is_vect.wrapping_neg();
-            r.base_x = r.base_x.saturating_add(step);
+            r.base_x = r.base_x.saturating_add((f >> 9) & 15);
             // OTHERS and CONTINUED: counted.
             others += u64::from((f >> 6) & 1);
             continued += u64::from((f >> 7) & 1);
