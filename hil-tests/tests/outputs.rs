@@ -104,6 +104,21 @@ fn assert_bag(b: &Value, point_step: u64) {
         "{b}"
     );
     assert_eq!(strings(&b["frames"]["/odom"]), ["odom"], "{b}");
+    // Offered QoS as rosbag2 parses it: /tf_static transient-local (1), so `ros2 bag
+    // play` latches the tree for late subscribers, the rest volatile (2); the sensors
+    // best effort (2) as their drivers publish, the rest reliable (1).
+    let qos = b["qos"].as_object().unwrap();
+    assert_eq!(qos.len(), b["topics"].as_object().unwrap().len(), "{b}");
+    for (t, q) in qos {
+        let durability = if t == "/tf_static" { 1 } else { 2 };
+        let sensor = matches!(t.as_str(), "/ouster/points" | "/event_camera/events");
+        let reliability = if sensor { 2 } else { 1 };
+        assert_eq!(
+            q,
+            &serde_json::json!({"reliability": reliability, "durability": durability}),
+            "{t}"
+        );
+    }
     // The follower's results, as standard ROS 2 messages in the world frame.
     for (t, ty) in [
         ("/subtrack/target_pose", "geometry_msgs/msg/PoseStamped"),

@@ -2,7 +2,7 @@
 code nobody in subtrack wrote (the `mcap` reader, rosbags' type stores).
 
 For each file: is it a ROS 2 bag (profile `ros2`)? If so, rosbag2's reader
-preconditions: one serialization format for every topic (`cdr`: rosbag2 refuses "Topics
+preconditions: every channel's offered_qos_profiles parses as rosbag2 parses it, one serialization format for every topic (`cdr`: rosbag2 refuses "Topics
 with different rwm serialization format"), every channel with a schema, schema encoding
 `ros2msg`, a `pkg/msg/Type` name. Then every message is decoded with rosbags' Humble and
 Jazzy type stores and serialised again, and must give the same bytes. Types neither store
@@ -17,6 +17,7 @@ import re
 import sys
 
 from mcap.reader import make_reader
+from ruamel.yaml import YAML
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 TYPE_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*/msg/[A-Za-z][A-Za-z0-9_]*$")
@@ -59,8 +60,51 @@ def compare_definitions(out, topic, schema, stores):
                 out["errors"].append(f"{topic}: {t} differs from rosbags' {name} definition")
 
 
+# The keys rosbag2_storage's qos.cpp decodes from each profile of offered_qos_profiles.
+QOS_KEYS = {
+    "history", "depth", "reliability", "durability", "deadline", "lifespan",
+    "liveliness", "liveliness_lease_duration", "avoid_ros_namespace_conventions",
+}
+# rmw's enums (rmw/types.h): the integers rosbag2's MCAP reader takes (it decodes the
+# string as bag version 2, where these policies are integers, not names).
+QOS_RANGES = {"history": range(0, 4), "reliability": range(0, 5), "durability": range(0, 5),
+              "liveliness": range(0, 5)}
+
+
+def check_qos(out, topic, metadata):
+    """The channel's offered_qos_profiles, as rosbag2's player would parse it."""
+    text = metadata.get("offered_qos_profiles")
+    if text is None:
+        out["errors"].append(f"{topic}: no offered_qos_profiles (required by the ros2 profile)")
+        return
+    try:
+        profiles = YAML(typ="safe").load(text)
+    except Exception as e:  # noqa: BLE001 - any failure is the finding
+        out["errors"].append(f"{topic}: offered_qos_profiles is not YAML: {e}")
+        return
+    if not isinstance(profiles, list) or not profiles:
+        out["errors"].append(f"{topic}: offered_qos_profiles is not a list of profiles")
+        return
+    for p in profiles:
+        if not isinstance(p, dict) or set(p) != QOS_KEYS:
+            out["errors"].append(f"{topic}: QoS profile keys {sorted(p) if isinstance(p, dict) else p}")
+            return
+        for k, r in QOS_RANGES.items():
+            if not isinstance(p[k], int) or isinstance(p[k], bool) or p[k] not in r:
+                out["errors"].append(f"{topic}: QoS {k} = {p[k]!r} is not an rmw policy integer")
+        for k in ("deadline", "lifespan", "liveliness_lease_duration"):
+            d = p[k]
+            if not isinstance(d, dict) or set(d) != {"sec", "nsec"} or not all(
+                isinstance(v, int) and v >= 0 for v in d.values()
+            ):
+                out["errors"].append(f"{topic}: QoS {k} = {d!r} is not a duration")
+        if not isinstance(p["depth"], int) or not isinstance(p["avoid_ros_namespace_conventions"], bool):
+            out["errors"].append(f"{topic}: QoS depth or avoid_ros_namespace_conventions mistyped")
+    out["qos"][topic] = {"reliability": profiles[0]["reliability"], "durability": profiles[0]["durability"]}
+
+
 def check(path):
-    out = {"file": path, "errors": [], "topics": {}, "registered": [], "frames": {}, "tf_edges": {}, "point_steps": {}}
+    out = {"file": path, "errors": [], "topics": {}, "registered": [], "frames": {}, "tf_edges": {}, "point_steps": {}, "qos": {}}
     stores = {k: get_typestore(v) for k, v in STORES.items()}
     with open(path, "rb") as f:
         reader = make_reader(f, validate_crcs=True)
@@ -83,6 +127,7 @@ def check(path):
             if s.encoding != "ros2msg" or not TYPE_NAME.match(s.name):
                 out["errors"].append(f"{c.topic}: schema {s.name!r} encoding {s.encoding!r}")
             compare_definitions(out, c.topic, s, stores)
+            check_qos(out, c.topic, c.metadata)
             for name, ts in stores.items():
                 if s.name not in ts.fielddefs:
                     ts.register(get_types_from_msg(s.data.decode(), s.name))

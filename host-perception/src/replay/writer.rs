@@ -54,6 +54,9 @@ pub struct McapLogWriter<W: Write + Seek> {
     channels: BTreeMap<(String, String), Chan>,
     buf: Vec<u8>,
     points: PointRecord,
+    /// Whether this is a ROS 2 bag (`ros2` profile): its channels then carry the
+    /// `offered_qos_profiles` that rosbag2's player offers on playback.
+    ros2: bool,
 }
 
 impl<W: Write + Seek> McapLogWriter<W> {
@@ -78,6 +81,7 @@ impl<W: Write + Seek> McapLogWriter<W> {
             channels: BTreeMap::new(),
             buf: Vec::new(),
             points: PointRecord::Full,
+            ros2: profile == "ros2",
         })
     }
 
@@ -106,9 +110,16 @@ impl<W: Write + Seek> McapLogWriter<W> {
                 .out
                 .add_schema(schema, schema_encoding, schema_data)
                 .map_err(err)?;
+            let mut metadata = BTreeMap::new();
+            if self.ros2 {
+                metadata.insert(
+                    "offered_qos_profiles".to_owned(),
+                    offered_qos_profiles(topic),
+                );
+            }
             let id = self
                 .out
-                .add_channel(sid, topic, message_encoding, &BTreeMap::new())
+                .add_channel(sid, topic, message_encoding, &metadata)
                 .map_err(err)?;
             self.channels.insert(key.clone(), Chan { id, seq: 0 });
         }
@@ -291,6 +302,32 @@ impl<W: Write + Seek> McapLogWriter<W> {
         })?;
         Ok(w)
     }
+}
+
+/// The `offered_qos_profiles` of `topic` in a ROS 2 bag: the YAML list rosbag2 records
+/// (one profile; the keys of `rosbag2_storage/qos.cpp`), which `ros2 bag play` offers
+/// again. `/tf_static` is reliable and transient-local with depth 1, as tf2's static
+/// broadcaster publishes it, so that a late subscriber still gets the tree; the
+/// sensors' topics (`/ouster/points`, `/event_camera/events`) best effort, volatile,
+/// depth 5, the sensor-data profile ouster-ros and metavision_driver publish with
+/// (docs/formats.md); every other topic reliable and volatile. Policies are written as rmw's integers (history
+/// 1 keep-last; reliability 1 reliable, 2 best effort; durability 1 transient-local, 2 volatile;
+/// liveliness 1 automatic), not as names: rosbag2's MCAP reader parses the string as
+/// bag version 2, where those keys are integers. Durations are rmw's infinite
+/// (9223372036 s 854775807 ns), as Humble and later record them.
+pub fn offered_qos_profiles(topic: &str) -> String {
+    let (depth, reliability, durability) = match topic {
+        "/tf_static" => (1, 1, 1),
+        "/tf" => (100, 1, 2),
+        "/ouster/points" | "/event_camera/events" => (5, 2, 2),
+        _ => (10, 1, 2),
+    };
+    let inf = "\n    sec: 9223372036\n    nsec: 854775807";
+    format!(
+        "- history: 1\n  depth: {depth}\n  reliability: {reliability}\n  durability: {durability}\n  \
+         deadline:{inf}\n  lifespan:{inf}\n  liveliness: 1\n  liveliness_lease_duration:{inf}\n  \
+         avoid_ros_namespace_conventions: false"
+    )
 }
 
 /// The frame names every output uses (sim, replay and run alike).
