@@ -73,7 +73,14 @@ fn reference_file() -> PathBuf {
     out
 }
 
-fn load() -> Vec<Problem> {
+/// The problems and the reference's answers, computed once per test process (the tests
+/// share them: the script takes minutes, and two runs would write the same file).
+fn load() -> &'static [Problem] {
+    static PROBLEMS: std::sync::OnceLock<Vec<Problem>> = std::sync::OnceLock::new();
+    PROBLEMS.get_or_init(read_problems)
+}
+
+fn read_problems() -> Vec<Problem> {
     let text = std::fs::read_to_string(reference_file()).expect("reference file");
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap().split_whitespace().collect();
@@ -305,19 +312,18 @@ fn cold_solves_reach_the_reference_optimum() {
     if std::env::var_os("SUBTRACK_NMPC_REFERENCE_FILE").is_none() {
         assert!(problems.len() >= 40, "only {} problems", problems.len());
     }
-    let f64_fig = run::<f64>(&problems, "f64");
-    let f32_fig = run::<f32>(&problems, "f32");
+    let f64_fig = run::<f64>(problems, "f64");
+    let f32_fig = run::<f32>(problems, "f32");
     check(&f64_fig, problems.len(), "f64");
     check(&f32_fig, problems.len(), "f32");
 }
 
-/// Known failure, kept with its threshold: on the CI subset problem 420 (a truly
-/// infeasible one) ends 2.46 cm short of the reference's max-min plan, over the 2 cm the
-/// issue sets (the 178-problem run had none over 2.5 mm). Run it with `-- --ignored`.
+/// Truly infeasible problems: the plan keeps within 2 cm of the reference's max-min
+/// distance. With one restoration start, problem 420 ended 2.46 cm short (a local optimum
+/// of the max-min problem); `restore_starts` = 3 brings the worst to 0.9 mm.
 #[test]
-#[ignore = "known failure: problem 420's infeasible plan is 2.46 cm short of the max-min (target 2 cm)"]
 fn infeasible_plans_reach_the_max_min_distance() {
     let problems = load();
-    check_infeasible(&run::<f64>(&problems, "f64"), "f64");
-    check_infeasible(&run::<f32>(&problems, "f32"), "f32");
+    check_infeasible(&run::<f64>(problems, "f64"), "f64");
+    check_infeasible(&run::<f32>(problems, "f32"), "f32");
 }

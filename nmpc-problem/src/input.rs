@@ -105,6 +105,7 @@ pub(crate) struct ParamsJson {
     probe_iterations: Option<u32>,
     restore_trials: Option<u32>,
     restore_iterations: Option<u32>,
+    restore_starts: Option<u32>,
     sqp_tolerance: Option<f32>,
     qp_max_iterations: Option<u32>,
     qp_rho: Option<f32>,
@@ -170,6 +171,7 @@ impl ParamsJson {
             probe_iterations,
             restore_trials,
             restore_iterations,
+            restore_starts,
             sqp_tolerance
         );
         macro_rules! set_qp {

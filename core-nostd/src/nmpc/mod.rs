@@ -93,6 +93,10 @@ pub struct NmpcParams {
     pub restore_trials: u32,
     /// SQP iterations per restoration trial of a cold solve (default 4).
     pub restore_iterations: u32,
+    /// Starting plans a cold solve's restoration bisects from, those of greatest least
+    /// distance (default 3, at most 8): the max-min problem has local optima, and one
+    /// start ended 2.5 cm short of the reference's max-min plan on a CI problem.
+    pub restore_starts: u32,
     /// The SQP stops when no planned input moves by more than this (default 1e-3).
     pub sqp_tolerance: f32,
     /// Settings of the QP solver (iteration cap, tolerances, ρ).
@@ -124,6 +128,7 @@ impl Default for NmpcParams {
             probe_iterations: 2,
             restore_trials: 8,
             restore_iterations: 4,
+            restore_starts: 3,
             sqp_tolerance: 1e-3,
             qp: QpSettings::default(),
         }
@@ -190,6 +195,9 @@ impl NmpcParams {
         }
         if self.restore_iterations == 0 || self.restore_iterations > 50 {
             return Err(CoreError::InvalidParameter("restore_iterations"));
+        }
+        if self.restore_starts == 0 || self.restore_starts as usize > sqp::MAX_STARTS {
+            return Err(CoreError::InvalidParameter("restore_starts"));
         }
         positive(self.sqp_tolerance, "sqp_tolerance")?;
         let q = &self.qp;
@@ -676,7 +684,8 @@ impl<T: RealField + Copy, const N: usize> Nmpc<T, N> {
                 ((prev + step).min(self.radius), 1, 1)
             }
         };
-        let (best, q, s) = self.maximise_distance(start, trials, iterations);
+        let starts = p.restore_starts as usize;
+        let (best, q, s) = self.maximise_distance(start, trials, iterations, starts);
         (sqp_it, qp_it) = (sqp_it + s, qp_it + q);
         if best >= self.radius - tol && cold {
             // A plan keeps the radius: optimise from it with a stiffer penalty, and keep
@@ -686,10 +695,7 @@ impl<T: RealField + Copy, const N: usize> Nmpc<T, N> {
             (sqp_it, qp_it) = (sqp_it + run.iterations, qp_it + run.qp_iterations);
             status = Self::status_of(run.end);
             if run.end == SqpEnd::NumericalError || self.distances().1 > tol {
-                self.ubar = self.ubest;
-                let (a0, z0) = (self.a0, self.z0);
-                self.make_admissible(&a0);
-                self.rollout(&z0);
+                self.use_best();
                 status = SolveStatus::IterationLimit;
             }
             self.restoring = None;

@@ -210,23 +210,46 @@ impl<T: RealField + Copy, const N: usize> Nmpc<T, N> {
         }
     }
 
-    /// Replaces the plan by the best-scoring of the current plan and the [`SEEDS`]
-    /// starting plans (rollouts only, no QP).
-    pub(super) fn seed_plan(&mut self, phase: Phase<T>) {
-        let mut best = (self.score(phase), SEEDS);
-        self.ubest = self.ubar;
-        for i in 0..SEEDS {
+    /// Loads starting plan `i` of [`SEEDS`], or `hold` for `i == SEEDS`, made
+    /// admissible and rolled out.
+    fn load_start(&mut self, i: usize, hold: &[InputVec<T>; N]) {
+        if i < SEEDS {
             self.seed(i);
+        } else {
+            self.ubar = *hold;
+            let (a0, z0) = (self.a0, self.z0);
+            self.make_admissible(&a0);
+            self.rollout(&z0);
+        }
+    }
+
+    /// The `k` best-scoring of the [`SEEDS`] starting plans and `hold` (index `SEEDS`),
+    /// best first, by rollouts only; returns them with their count (≤ `k`).
+    fn top_starts(
+        &mut self,
+        phase: Phase<T>,
+        k: usize,
+        hold: &[InputVec<T>; N],
+    ) -> ([(T, usize); MAX_STARTS], usize) {
+        let mut top = [(T::zero(), SEEDS); MAX_STARTS];
+        let k = k.clamp(1, MAX_STARTS);
+        let mut filled = 0;
+        for i in 0..=SEEDS {
+            self.load_start(i, hold);
             let s = self.score(phase);
-            if s < best.0 {
-                best = (s, i);
-                self.ubest = self.ubar;
+            let mut j = filled;
+            while j > 0 && s < top[j - 1].0 {
+                if j < k {
+                    top[j] = top[j - 1];
+                }
+                j -= 1;
+            }
+            if j < k {
+                top[j] = (s, i);
+                filled = (filled + 1).min(k);
             }
         }
-        self.ubar = self.ubest;
-        let (a0, z0) = (self.a0, self.z0);
-        self.make_admissible(&a0);
-        self.rollout(&z0);
+        (top, filled)
     }
 
     /// A cold solve's multi-start: the `starts` best-scoring starting plans (the held
@@ -235,37 +258,12 @@ impl<T: RealField + Copy, const N: usize> Nmpc<T, N> {
     /// start is the held previous input alone.
     pub(super) fn multi_start(&mut self, starts: usize, probe: u32, cap: u32) -> SqpRun {
         let phase = Phase::Track;
-        // The `starts` best seeds by score (index SEEDS is the held input); few, so an
-        // insertion into a short sorted list.
-        let mut top = [(T::zero(), SEEDS); MAX_STARTS];
         let starts = starts.clamp(1, MAX_STARTS);
         if starts == 1 {
             return self.sqp(phase, cap);
         }
         let hold = self.ubar;
-        let mut filled = 0;
-        for i in 0..=SEEDS {
-            if i < SEEDS {
-                self.seed(i);
-            } else {
-                self.ubar = hold;
-                let (a0, z0) = (self.a0, self.z0);
-                self.make_admissible(&a0);
-                self.rollout(&z0);
-            }
-            let s = self.score(phase);
-            let mut j = filled.min(starts);
-            while j > 0 && s < top[j - 1].0 {
-                if j < starts {
-                    top[j] = top[j - 1];
-                }
-                j -= 1;
-            }
-            if j < starts {
-                top[j] = (s, i);
-                filled = (filled + 1).min(starts);
-            }
-        }
+        let (top, filled) = self.top_starts(phase, starts, &hold);
         let mut total = SqpRun {
             iterations: 0,
             qp_iterations: 0,
@@ -273,14 +271,7 @@ impl<T: RealField + Copy, const N: usize> Nmpc<T, N> {
         };
         let mut best = (cst::<T>(f32::INFINITY), SqpEnd::Capped);
         for &(_, i) in &top[..filled] {
-            if i < SEEDS {
-                self.seed(i);
-            } else {
-                self.ubar = hold;
-                let (a0, z0) = (self.a0, self.z0);
-                self.make_admissible(&a0);
-                self.rollout(&z0);
-            }
+            self.load_start(i, &hold);
             self.admm.reset_multipliers();
             let run = self.sqp(phase, probe);
             total.iterations += run.iterations;
@@ -291,10 +282,7 @@ impl<T: RealField + Copy, const N: usize> Nmpc<T, N> {
                 self.ubest = self.ubar;
             }
         }
-        self.ubar = self.ubest;
-        let (a0, z0) = (self.a0, self.z0);
-        self.make_admissible(&a0);
-        self.rollout(&z0);
+        self.use_best();
         total.end = best.1;
         if best.1 == SqpEnd::Capped && total.iterations < cap {
             let run = self.sqp(phase, cap - total.iterations);
@@ -318,23 +306,50 @@ impl<T: RealField + Copy, const N: usize> Nmpc<T, N> {
         dmin
     }
 
-    /// Restoration: searches for the admissible plan of greatest least distance, by
-    /// bisection on a trial radius (the first one `start`) in `[current least
-    /// distance, OCP radius]`, each
-    /// trial an SQP run of the restoration phase from the best plan so far. Leaves the
-    /// best plan in `ubar` and returns (its least distance, QP iterations, SQP
-    /// iterations). Stops early once a plan keeps the OCP radius.
+    /// Restoration: searches for the admissible plan of greatest least distance. With
+    /// more than one trial (a cold solve), from each of the `starts` starting plans of
+    /// greatest least distance (the current plan among the candidates) in turn, since
+    /// the max-min problem has local optima (which way to turn away); with one (a warm
+    /// cycle), from the current plan. Leaves the best plan in `ubar` and `ubest` and
+    /// returns (its least distance, QP iterations, SQP iterations).
     pub(super) fn maximise_distance(
         &mut self,
         start: T,
         trials: u32,
         iterations: u32,
+        starts: usize,
     ) -> (T, u32, u32) {
+        if trials <= 1 {
+            return self.bisect(start, trials, iterations);
+        }
+        let hold = self.ubar;
+        let (top, filled) = self.top_starts(Phase::Restore { radius: start }, starts, &hold);
+        let mut best = (cst::<T>(f32::NEG_INFINITY), hold);
+        let (mut qp_it, mut sqp_it) = (0, 0);
+        for &(_, i) in &top[..filled] {
+            self.load_start(i, &hold);
+            let (d, q, s) = self.bisect(start, trials, iterations);
+            (qp_it, sqp_it) = (qp_it + q, sqp_it + s);
+            if d > best.0 {
+                best = (d, self.ubar);
+            }
+            if d >= self.radius - cst(self.params.qp.eps_standoff) {
+                break;
+            }
+        }
+        self.ubest = best.1;
+        self.use_best();
+        (best.0, qp_it, sqp_it)
+    }
+
+    /// One bisection on a trial radius (the first one `start`) in `[current least
+    /// distance, OCP radius]` from the current plan, each trial an SQP run of the
+    /// restoration phase from the best plan so far. Leaves the best plan in `ubar` and
+    /// returns (its least distance, QP iterations, SQP iterations). Stops early once a
+    /// plan keeps the OCP radius.
+    fn bisect(&mut self, start: T, trials: u32, iterations: u32) -> (T, u32, u32) {
         let tol: T = cst(self.params.qp.eps_standoff);
         let half: T = cst(0.5);
-        if trials > 1 {
-            self.seed_plan(Phase::Restore { radius: start });
-        }
         let mut best = self.min_distance();
         self.ubest = self.ubar;
         let (mut lo, mut hi) = (best, self.radius);
@@ -364,16 +379,18 @@ impl<T: RealField + Copy, const N: usize> Nmpc<T, N> {
             }
             lo = lo.max(best);
             radius = (lo + hi) * half;
-            self.ubar = self.ubest;
-            let (a0, z0) = (self.a0, self.z0);
-            self.make_admissible(&a0);
-            self.rollout(&z0);
+            self.use_best();
         }
+        self.use_best();
+        self.admm.reset_multipliers();
+        (best, qp_it, sqp_it)
+    }
+
+    /// Makes the best plan so far (`ubest`) the current one, admissible and rolled out.
+    pub(super) fn use_best(&mut self) {
         self.ubar = self.ubest;
         let (a0, z0) = (self.a0, self.z0);
         self.make_admissible(&a0);
         self.rollout(&z0);
-        self.admm.reset_multipliers();
-        (best, qp_it, sqp_it)
     }
 }
