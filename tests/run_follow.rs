@@ -27,6 +27,9 @@ use subtrack_bridge::sim::{SimAutopilot, SimConfig, SimFirmware};
 use subtrack_perception::replay::log::LogReader;
 use subtrack_testkit::netns;
 
+mod run_util;
+use run_util::{only_file, recorded_commands, replayed_commands, topic_counts};
+
 const BIN: &str = env!("CARGO_BIN_EXE_subtrack");
 /// The slice of the demo route published: log seconds [START, START + LEN).
 const START_S: f64 = 8.0;
@@ -178,15 +181,9 @@ fn slice(log: &Path) -> Vec<Msg> {
 /// Publishes the slice in real time, skipping the messages of `pause`; returns when the
 /// first message was due.
 fn publish(msgs: &[Msg], pause: (f64, f64)) -> Instant {
-    let node = subtrack_dds::DdsNode::new(0).unwrap();
-    let mut pubs = std::collections::BTreeMap::new();
+    let mut pubs = subtrack_live::publish::SensorPublisher::new(0).unwrap();
     for m in msgs {
-        if !pubs.contains_key(&m.topic) {
-            let p = node
-                .publisher(&m.topic, m.ty, subtrack_dds::Qos::SensorData)
-                .unwrap();
-            pubs.insert(m.topic.clone(), p);
-        }
+        pubs.advertise(&m.topic, m.ty).unwrap();
     }
     // Discovery: let the subscriber match first.
     std::thread::sleep(Duration::from_secs(2));
@@ -199,7 +196,7 @@ fn publish(msgs: &[Msg], pause: (f64, f64)) -> Instant {
         if m.t_s >= pause.0 && m.t_s < pause.1 {
             continue;
         }
-        pubs[&m.topic].publish(&m.cdr, None).unwrap();
+        pubs.publish(&m.topic, m.ty, &m.cdr, None).unwrap();
     }
     t0
 }
@@ -224,82 +221,6 @@ fn start_run(port: u16, rec: &Path) -> Child {
         .stderr(log)
         .spawn()
         .expect("start subtrack run")
-}
-
-/// The (stamp ns, v bits, ω bits) of every `TwistStamped` on `topic`, from CDR by hand.
-fn recorded_commands(file: &Path, topic: &str) -> Vec<(u64, u64, u64)> {
-    let f = std::fs::File::open(file).unwrap();
-    let len = f.metadata().unwrap().len();
-    let mut r = LogReader::new(std::io::BufReader::new(f), len);
-    let mut out = Vec::new();
-    while let Some(m) = r.next_message().unwrap() {
-        if m.channel.topic != topic {
-            continue;
-        }
-        let d = &m.data[4..];
-        let sec = u32::from_le_bytes(d[0..4].try_into().unwrap()) as u64;
-        let nsec = u32::from_le_bytes(d[4..8].try_into().unwrap()) as u64;
-        let slen = u32::from_le_bytes(d[8..12].try_into().unwrap()) as usize;
-        let at = (12 + slen).div_ceil(8) * 8;
-        let f64_at =
-            |i: usize| f64::from_le_bytes(d[at + 8 * i..at + 8 * i + 8].try_into().unwrap());
-        out.push((
-            sec * 1_000_000_000 + nsec,
-            f64_at(0).to_bits(),
-            f64_at(5).to_bits(),
-        ));
-    }
-    out
-}
-
-/// The (log time ns, v bits, ω bits) of replay's `/subtrack/cmd` (JSON).
-fn replayed_commands(file: &Path) -> Vec<(u64, u64, u64)> {
-    let f = std::fs::File::open(file).unwrap();
-    let len = f.metadata().unwrap().len();
-    let mut r = LogReader::new(std::io::BufReader::new(f), len);
-    let mut out = Vec::new();
-    while let Some(m) = r.next_message().unwrap() {
-        if m.channel.topic != "/subtrack/cmd" {
-            continue;
-        }
-        // The number texts, parsed with Rust's correctly rounded parser (serde_json's
-        // default float parsing may be 1 ulp off).
-        let text = std::str::from_utf8(&m.data).unwrap();
-        let field = |k: &str| -> f64 {
-            let at = text.find(&format!("\"{k}\":")).unwrap() + k.len() + 3;
-            let end = text[at..].find([',', '}']).unwrap();
-            text[at..at + end].trim().parse().unwrap()
-        };
-        out.push((m.log_time, field("v").to_bits(), field("omega").to_bits()));
-    }
-    out
-}
-
-/// Messages per topic of an MCAP file.
-fn topic_counts(file: &Path) -> std::collections::BTreeMap<String, u64> {
-    let f = std::fs::File::open(file).unwrap();
-    let len = f.metadata().unwrap().len();
-    let mut r = LogReader::new(std::io::BufReader::new(f), len);
-    let mut out = std::collections::BTreeMap::new();
-    while let Some(m) = r.next_message().unwrap() {
-        *out.entry(m.channel.topic.clone()).or_insert(0) += 1;
-    }
-    out
-}
-
-fn only_file(dir: &Path, suffix: &str) -> PathBuf {
-    let files: Vec<PathBuf> = std::fs::read_dir(dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.to_string_lossy().ends_with(suffix))
-        .collect();
-    assert_eq!(
-        files.len(),
-        1,
-        "{suffix} files in {}: {files:?}",
-        dir.display()
-    );
-    files[0].clone()
 }
 
 #[test]

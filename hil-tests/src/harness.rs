@@ -25,6 +25,7 @@ use crate::person::{PersonState, Vest};
 use crate::report::{self, Marker};
 use crate::rng::Rng;
 use crate::scenario::{Fault, Scenario};
+use crate::serve::{SensorSink, ServedAutopilot};
 use crate::vehicle::{Odometry, Vehicle, VehicleParams};
 use crate::world::Mine;
 use std::collections::BTreeMap;
@@ -356,26 +357,62 @@ enum Plant {
         /// ahead when rendering is slower than real time), µs.
         ahead_us: u64,
     },
+    /// The simulated PX4 and the vehicle model, the MAVLink served in real time to an
+    /// external companion (`subtrack run`, see [`crate::serve`]); `idle` is the link the
+    /// simulator's own node commands, never connected.
+    Served {
+        ap: Box<ServedAutopilot>,
+        vehicle: Vehicle,
+        odom: Odometry,
+        idle: Box<Link>,
+    },
+}
+
+/// The vehicle one tick under `ap`'s commanded velocity (zero outside OFFBOARD); true
+/// while under offboard control.
+fn drive(ap: &mut SimAutopilot, vehicle: &mut Vehicle, odom: &mut Odometry, t_us: u64) -> bool {
+    let dt = TICK_US as f64 * 1e-6;
+    let cmd = ap.commanded_velocity(t_us);
+    let c = cmd.unwrap_or_default();
+    vehicle.step(f64::from(c.v), f64::from(c.omega), dt);
+    odom.step(vehicle.v, vehicle.omega, dt);
+    cmd.is_some()
 }
 
 impl Plant {
+    /// The robot's latest pose fix: the link's, or the served vehicle's odometry.
+    fn pose_fix(&self) -> Option<subtrack_bridge::link::PoseFix> {
+        match self {
+            Plant::Served { ap, .. } => ap.fix(),
+            _ => self.link_ref().pose(),
+        }
+    }
+    /// Whether the autopilot is under offboard control now.
+    fn in_offboard(&self) -> bool {
+        match self {
+            Plant::Served { ap, .. } => ap.in_drive_mode(),
+            _ => self.link_ref().state() == LinkState::Offboard,
+        }
+    }
     fn link(&mut self) -> &mut Link {
         match self {
             Plant::Sim { mav, .. } => &mut mav.link,
             Plant::External { bridge, .. } => bridge.link_mut(),
+            Plant::Served { idle, .. } => idle,
         }
     }
     fn link_ref(&self) -> &Link {
         match self {
             Plant::Sim { mav, .. } => &mav.link,
             Plant::External { bridge, .. } => bridge.link(),
+            Plant::Served { idle, .. } => idle,
         }
     }
     /// A simulation time on the link's clock: the same in the simulation; shifted by how
     /// far real time has run ahead with an external autopilot.
     fn link_time(&self, sim_us: u64) -> u64 {
         match self {
-            Plant::Sim { .. } => sim_us,
+            Plant::Sim { .. } | Plant::Served { .. } => sim_us,
             Plant::External { ahead_us, .. } => sim_us + ahead_us,
         }
     }
@@ -390,6 +427,15 @@ impl Plant {
                     odom.yaw as f32,
                 ));
                 mav.tick(t_us)
+            }
+            Plant::Served { ap, odom, .. } => {
+                let pose = Pose2::new(
+                    odom.position.x as f32,
+                    odom.position.y as f32,
+                    odom.yaw as f32,
+                );
+                ap.exchange(t_us, silent, pose)?;
+                Ok(Vec::new())
             }
             Plant::External {
                 bridge, ahead_us, ..
@@ -420,17 +466,13 @@ impl Plant {
     }
     /// Advances the vehicle one tick from `t_us`; true while it is under offboard control.
     fn advance(&mut self, t_us: u64) -> bool {
-        let dt = TICK_US as f64 * 1e-6;
         match self {
             Plant::Sim {
                 mav, vehicle, odom, ..
-            } => {
-                let cmd = mav.ap.commanded_velocity(t_us);
-                let c = cmd.unwrap_or_default();
-                vehicle.step(f64::from(c.v), f64::from(c.omega), dt);
-                odom.step(vehicle.v, vehicle.omega, dt);
-                cmd.is_some()
-            }
+            } => drive(&mut mav.ap, vehicle, odom, t_us),
+            Plant::Served {
+                ap, vehicle, odom, ..
+            } => drive(ap.autopilot(), vehicle, odom, t_us),
             Plant::External {
                 bridge,
                 origin,
@@ -463,14 +505,16 @@ impl Plant {
     /// True pose and speed.
     fn truth(&self) -> (V2, f64, f64) {
         match self {
-            Plant::Sim { vehicle, .. } => (vehicle.position, vehicle.yaw, vehicle.v),
+            Plant::Sim { vehicle, .. } | Plant::Served { vehicle, .. } => {
+                (vehicle.position, vehicle.yaw, vehicle.v)
+            }
             Plant::External { pose, v, .. } => (pose.0, pose.1, *v),
         }
     }
     /// The pose the robot believes (its odometry frame).
     fn odom(&self) -> (V2, f64) {
         match self {
-            Plant::Sim { odom, .. } => (odom.position, odom.yaw),
+            Plant::Sim { odom, .. } | Plant::Served { odom, .. } => (odom.position, odom.yaw),
             Plant::External {
                 origin,
                 start,
@@ -483,14 +527,14 @@ impl Plant {
         }
     }
     fn jump_odom(&mut self, by: V2, dyaw: f64) {
-        if let Plant::Sim { odom, .. } = self {
+        if let Plant::Sim { odom, .. } | Plant::Served { odom, .. } = self {
             odom.jump(by, dyaw);
         }
     }
     fn dropped(&self) -> u64 {
         match self {
             Plant::Sim { mav, .. } => mav.dropped,
-            Plant::External { .. } => 0,
+            Plant::External { .. } | Plant::Served { .. } => 0,
         }
     }
 }
@@ -696,6 +740,54 @@ fn run_with(
     external: Option<(&str, LinkConfig)>,
     kind: AutopilotKind,
 ) -> Result<RunOutcome, SimError> {
+    run_loop(scn, opts, external, kind, None)
+}
+
+/// The sensor topics a served run publishes, with their ROS 2 types.
+pub const SENSOR_TOPICS: [(&str, &str); 3] = [
+    (TOPIC_POINTS, schemas::POINT_CLOUD2),
+    (TOPIC_EVENTS, schemas::EVENT_PACKET),
+    (TOPIC_ODOM, schemas::ODOMETRY),
+];
+
+/// Runs `scn` in real time with `ap` serving an external companion and the sensors
+/// going to `sink` too (see [`crate::serve::run_served`]); writes the usual files into
+/// `dir` when given. `ap` is taken for the run and handed back at its end.
+pub(crate) fn run_served_with(
+    scn: &Scenario,
+    seed: u64,
+    ap: &mut Option<ServedAutopilot>,
+    sink: &mut dyn SensorSink,
+    dir: Option<&Path>,
+) -> Result<RunOutcome, SimError> {
+    let log = match dir {
+        Some(d) => {
+            std::fs::create_dir_all(d).map_err(io_err("create output folder"))?;
+            LogTarget::File(d.join("run.mcap"), PointRecord::default())
+        }
+        None => LogTarget::None,
+    };
+    let opts = SimOptions { seed, log };
+    let out = run_loop(scn, &opts, None, AutopilotKind::Px4Rover, Some((ap, sink)))?;
+    if let Some(d) = dir {
+        write_reports(scn, &out, d)?;
+    }
+    Ok(out)
+}
+
+/// One run: the tick loop (see the module's documentation). It is one function because
+/// the stages share the tick's state (truth, poses, outbox); each stage is marked.
+fn run_loop(
+    scn: &Scenario,
+    opts: &SimOptions,
+    external: Option<(&str, LinkConfig)>,
+    kind: AutopilotKind,
+    served: Option<(&mut Option<ServedAutopilot>, &mut dyn SensorSink)>,
+) -> Result<RunOutcome, SimError> {
+    let (served_ap, mut sink, slot) = match served {
+        Some((slot, s)) => (slot.take(), Some(s), Some(slot)),
+        None => (None, None, None),
+    };
     let wall0 = Instant::now();
     let mut stages = Stages::default();
     let root = Rng::new(opts.seed);
@@ -751,13 +843,22 @@ fn run_with(
             _ => None,
         })
         .unwrap_or(0.0);
-    let mut plant = match external {
-        None => Plant::Sim {
+    let mut plant = match (external, served_ap) {
+        (_, Some(ap)) => Plant::Served {
+            ap: Box::new(ap),
+            vehicle: Vehicle::new(start, yaw0, vparams),
+            odom: Odometry::new(start, yaw0, root.fork(1)),
+            idle: Box::new(
+                Link::new(LinkConfig::default())
+                    .map_err(|e| SimError::Config(format!("link: {e}")))?,
+            ),
+        },
+        (None, None) => Plant::Sim {
             mav: Box::new(MavLoop::new(loss, root.fork(2), kind)?),
             vehicle: Vehicle::new(start, yaw0, vparams),
             odom: Odometry::new(start, yaw0, root.fork(1)),
         },
-        Some((url, cfg)) => {
+        (Some((url, cfg)), None) => {
             let endpoint: Endpoint = url
                 .parse()
                 .map_err(|e: TransportError| SimError::Config(e.to_string()))?;
@@ -919,7 +1020,7 @@ fn run_with(
         if plant.link().state() == LinkState::Streaming && !plant.link().entry_in_progress() {
             let _ = plant.link().request_offboard();
         }
-        if let Some(fix) = plant.link_ref().pose()
+        if let Some(fix) = plant.pose_fix()
             && last_fix.is_none_or(|(at, _)| fix.at_us > at)
         {
             let (v, w) = match last_fix {
@@ -1131,6 +1232,16 @@ fn run_with(
         outbox.sort_by_key(|(t, m)| (*t, m.order()));
         cycles.clear();
         for (log_ns, msg) in outbox.drain(..) {
+            if let Some(sink) = sink.as_mut() {
+                let (topic, ty, b) = match &msg {
+                    Msg::Cloud(b) => (TOPIC_POINTS, schemas::POINT_CLOUD2, b),
+                    Msg::Events(b) => (TOPIC_EVENTS, schemas::EVENT_PACKET, b),
+                    Msg::Odom(b) => (TOPIC_ODOM, schemas::ODOMETRY, b),
+                };
+                stages
+                    .time("serve", || sink.publish(topic, ty, log_ns, b))
+                    .map_err(|e| SimError::Link(format!("publishing {topic}: {e}")))?;
+            }
             if let Some(w) = writer.as_mut() {
                 stages.time("log", || -> Result<(), WriteError> {
                     match &msg {
@@ -1270,6 +1381,17 @@ fn run_with(
         None => None,
     };
 
+    if let Plant::Served { ap, .. } = &plant {
+        let (n, worst) = ap.late();
+        let t = truth.last().map_or(0.0, |s| s.t);
+        link_log.push((
+            t,
+            format!(
+                "served in real time: {n} ticks started > 5 ms late, worst {:.1} ms",
+                worst.as_secs_f64() * 1e3
+            ),
+        ));
+    }
     let mp = MetricParams {
         standoff,
         follow: FOLLOW_M,
@@ -1290,12 +1412,10 @@ fn run_with(
         wall_s: wall,
         real_time_factor: if wall > 0.0 { m.sim_s / wall } else { 0.0 },
     };
-    let checks = checks(
-        scn,
-        &m,
-        &truth,
-        plant.link_ref().state() == LinkState::Offboard,
-    );
+    let checks = checks(scn, &m, &truth, plant.in_offboard());
+    if let (Plant::Served { ap, .. }, Some(slot)) = (plant, slot) {
+        *slot = Some(*ap);
+    }
     let markers = scn
         .faults
         .iter()

@@ -11,5 +11,6 @@ pub mod person;
 pub mod report;
 pub mod rng;
 pub mod scenario;
+pub mod serve;
 pub mod vehicle;
 pub mod world;

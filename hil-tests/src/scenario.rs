@@ -399,10 +399,13 @@ fn thresholds_for(name: &str) -> Thresholds {
 }
 
 /// A scenario by name; `sweep-N` is the sweep's route for seed N (run it with seed N to
-/// reproduce that sweep run).
+/// reproduce that sweep run), `smoke` the 11 s [`smoke`] walk.
 pub fn by_name(name: &str) -> Option<Scenario> {
     if let Some(seed) = name.strip_prefix("sweep-").and_then(|s| s.parse().ok()) {
         return Some(sweep(seed));
+    }
+    if name == "smoke" {
+        return Some(smoke());
     }
     all().into_iter().find(|s| s.name == name)
 }

@@ -6,6 +6,7 @@ mod error;
 pub mod input;
 pub mod listen;
 pub mod ouster;
+pub mod publish;
 pub mod recorder;
 pub mod run;
 pub mod stats;

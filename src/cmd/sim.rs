@@ -24,6 +24,29 @@ pub struct Args {
     /// Without it the simulation uses the shipped defaults, whatever the config says.
     #[arg(long, value_name = "URL")]
     autopilot: Option<String>,
+    /// Serve the scenario live, in real time: the rendered sensors are published over
+    /// ROS 2 DDS (`/ouster/points`, `/event_camera/events`, `/odom`, sensor-data QoS) and
+    /// the simulated PX4 rover answers MAVLink on `--mavlink`, so `subtrack run` in
+    /// another process drives the simulated robot. It starts when a companion has sent
+    /// MAVLink and every topic has a subscriber (`--wait`).
+    #[arg(long, conflicts_with = "autopilot")]
+    serve: bool,
+    /// With --serve: the UDP address the simulated autopilot listens on (PX4 SITL's
+    /// offboard port is 14580).
+    #[arg(
+        long,
+        value_name = "ADDR:PORT",
+        default_value = "127.0.0.1:14580",
+        requires = "serve"
+    )]
+    mavlink: std::net::SocketAddr,
+    /// With --serve: after the scenario, seconds the autopilot keeps answering the
+    /// companion (until it has been silent for 1 s), so that its safe stop completes.
+    #[arg(long, value_name = "S", default_value_t = 10.0, requires = "serve")]
+    linger: f64,
+    /// With --serve: seconds to wait for the companion and the subscribers.
+    #[arg(long, value_name = "S", default_value_t = 30.0, requires = "serve")]
+    wait: f64,
     /// Folder for run.mcap, report.svg and metrics.json (none written without it).
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
@@ -113,13 +136,17 @@ pub fn run(args: Args, cfg: &RobotConfig, config: Option<&std::path::Path>) -> a
         }
         return Ok(());
     }
-    let name = args.scenario.context("--scenario NAME is required")?;
+    let name = args
+        .scenario
+        .clone()
+        .context("--scenario NAME is required")?;
     stop_on_sigint()?;
     let scn = scenario::by_name(&name).with_context(|| {
         let names: Vec<String> = scenario::all().into_iter().map(|s| s.name).collect();
         format!("no scenario '{name}'; known: {}", names.join(", "))
     })?;
     let out = match (&args.autopilot, &args.out) {
+        _ if args.serve => serve(&scn, &args)?,
         (Some(url), dir) => {
             let link = crate::cmd::mavlink::link_config(cfg)?;
             let out = harness::run_external(&scn, args.seed, url, link, dir.as_deref())
@@ -155,4 +182,73 @@ pub fn run(args: Args, cfg: &RobotConfig, config: Option<&std::path::Path>) -> a
         )?;
     }
     verdict(&out, &name)
+}
+
+/// The sensor messages of `sim --serve`, published over ROS 2 DDS as the drivers do.
+struct DdsSink(subtrack_live::publish::SensorPublisher);
+
+impl subtrack_hil::serve::SensorSink for DdsSink {
+    fn prepare(
+        &mut self,
+        topics: &[(&str, &str)],
+        timeout: std::time::Duration,
+    ) -> Result<(), String> {
+        for (topic, ty) in topics {
+            self.0.advertise(topic, ty).map_err(|e| e.to_string())?;
+        }
+        let missing = self.0.wait_matched(timeout);
+        if missing.is_empty() {
+            Ok(())
+        } else {
+            Err(format!("no subscriber of {} appeared", missing.join(", ")))
+        }
+    }
+    fn publish(&mut self, topic: &str, ty: &str, _stamp_ns: u64, cdr: &[u8]) -> Result<(), String> {
+        self.0
+            .publish(topic, ty, cdr, None)
+            .map_err(|e| e.to_string())
+    }
+}
+
+/// `sim --serve`: the scenario in real time as a live sensor source and autopilot.
+fn serve(
+    scn: &subtrack_hil::scenario::Scenario,
+    args: &Args,
+) -> anyhow::Result<harness::RunOutcome> {
+    let wait = std::time::Duration::try_from_secs_f64(args.wait)
+        .map_err(|_| crate::output::usage(format!("--wait {}: must be >= 0", args.wait)))?;
+    let env = std::env::var("ROS_DOMAIN_ID").ok();
+    let mut sink = DdsSink(subtrack_live::publish::SensorPublisher::from_env(
+        env.as_deref(),
+    )?);
+    let domain = sink.0.domain_id();
+    let linger = std::time::Duration::try_from_secs_f64(args.linger)
+        .map_err(|_| crate::output::usage(format!("--linger {}: must be >= 0", args.linger)))?;
+    let opts = subtrack_hil::serve::ServeOptions {
+        mavlink: args.mavlink,
+        wait,
+        seed: args.seed,
+        linger,
+    };
+    errln!(
+        "serving {}: waiting up to {:.0} s for a companion on udp {} and subscribers of the sensors (ROS domain {domain})",
+        scn.name,
+        args.wait,
+        args.mavlink
+    );
+    let mut done = |out: &harness::RunOutcome| {
+        for (t, e) in &out.link_events {
+            errln!("{t:8.3} s  {e}");
+        }
+        errln!("scenario over; the autopilot answers until the companion is quiet");
+    };
+    let (out, after) =
+        subtrack_hil::serve::run_served(scn, &opts, &mut sink, args.out.as_deref(), &mut done)
+            .with_context(|| format!("serving {}", scn.name))?;
+    errln!(
+        "afterwards: autopilot custom mode 0x{:08x}, {}",
+        after.custom_mode,
+        if after.armed { "armed" } else { "disarmed" }
+    );
+    Ok(out)
 }
