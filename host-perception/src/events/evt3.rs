@@ -221,109 +221,100 @@ impl Decoder {
         self.run_exact(blocks.remainder(), sink)
     }
 
-    /// The fast path over one block of [`BLOCK`] words, without branches: each word is
-    /// classified by a per-type flag table, its effect on the registers applied with
-    /// selects, and a [`Run`] written at every word but kept only for `ADDR_X` and
-    /// non-empty vectors. Returns the runs kept in `out`, or `None`, having changed
-    /// nothing, if the block holds anything else (a fault, a trigger, an unknown word, a
-    /// time wrap) or no time is known yet: the exact path then takes it.
+    /// The fast path over one block of [`BLOCK`] words: one `match` per word on local
+    /// copies of the registers, a [`Run`] written for each `ADDR_X` and non-empty vector.
+    /// Returns the runs kept in `out`, or `None`, having changed nothing, if the block
+    /// holds anything else (a fault, a trigger, an unknown word, a time wrap) or no time
+    /// is known yet: the exact path then takes it.
+    ///
+    /// A branch-free version (every word's effect applied with selects, a run written
+    /// at every word) compiled to about 120 instructions per word, most of them spills
+    /// and selects of registers the word does not touch; this one is a few per word. Its
+    /// branches follow the word types, which repeat in patterns the predictor learns
+    /// (`ADDR_Y`, `ADDR_X` for noise; `TIME_LOW`, `ADDR_Y`, `VECT_BASE_X`, vectors for
+    /// motion): `docs/benchmarks.md` has both, counted by cachegrind.
     #[inline(always)]
     fn fast_block(&mut self, blk: &[u8], out: &mut [Run; BLOCK]) -> Option<usize> {
         if !self.regs.have_time {
             return None;
         }
-        let width = u32::from(self.geometry.width);
-        let height = u32::from(self.geometry.height);
+        let width = u64::from(self.geometry.width);
+        let height = self.geometry.height;
         let mut r = self.regs;
-        // Per type: bit 0 ADDR_X, 1 ADDR_Y, 2 TIME_LOW, 3 TIME_HIGH, 4 VECT_BASE_X,
-        // 5 vector, 6 OTHERS, 7 CONTINUED, 8 not handled here; bits 9..12: a vector's
-        // step of the base (12 or 8); bits 16..31: the mask of the word's payload that is
-        // an event mask (ADDR_X: bit 0 stands for its x).
-        const FLAGS: [u32; 16] = [
-            1 << 1,
-            1 << 8,
-            1 << 0,
-            1 << 4,
-            1 << 5 | 12 << 9 | 0xFFF << 16,
-            1 << 5 | 8 << 9 | 0xFF << 16,
-            1 << 2,
-            1 << 7,
-            1 << 3,
-            1 << 8,
-            1 << 8,
-            1 << 8,
-            1 << 8,
-            1 << 8,
-            1 << 6,
-            1 << 7,
-        ];
-        let (mut n, mut bad, mut others, mut continued, mut events) = (0, 0u32, 0u64, 0u64, 0u32);
+        let (mut n, mut others, mut continued, mut events) = (0, 0u64, 0u64, 0u32);
+        // The time as its two halves: `t_high` and the last TIME_LOW since (the time of
+        // the next event is their sum; a TIME_HIGH clears the low half).
+        let (mut hi, mut lo) = (r.t_high, r.t & 0xFFF);
         for (c, _) in blk.chunks_exact(2).zip(0..BLOCK) {
-            let w = u32::from(u16::from_le_bytes([c[0], c[1]]));
-            let f = FLAGS[(w >> 12) as usize & 15];
+            let w = u16::from_le_bytes([c[0], c[1]]);
             let v11 = w & 0x7FF;
-            let bit11 = (w >> 11) & 1;
-            let is_x = f & 1;
-            let is_vect = (f >> 5) & 1;
-            // The run: ADDR_X gives one event at its x, a vector its mask from the base.
-            let mask = if is_x != 0 { 1 } else { w & (f >> 16) };
-            let x = if is_x != 0 { v11 } else { r.base_x };
-            let p = if is_x != 0 {
-                bit11
-            } else {
-                u32::from(r.vect_p)
-            };
-            if let Some(slot) = out.get_mut(n) {
-                *slot = Run {
-                    t: r.t,
-                    x: x as u16,
-                    y: r.y,
-                    mask: mask as u16,
-                    p: p as u8,
-                };
+            match w >> 12 {
+                word::ADDR_X => {
+                    if u64::from(v11) >= width {
+                        return None;
+                    }
+                    *out.get_mut(n)? = Run {
+                        t: hi | lo,
+                        x: v11,
+                        y: r.y,
+                        mask: 1,
+                        p: ((w >> 11) & 1) as u8,
+                    };
+                    n += 1;
+                    events += 1;
+                }
+                word::ADDR_Y => {
+                    if v11 >= height {
+                        return None;
+                    }
+                    r.y = v11;
+                }
+                word::TIME_LOW => lo = u64::from(w & 0xFFF),
+                word::VECT_12 | word::VECT_8 => {
+                    let (mask, step) = if w >> 12 == word::VECT_12 {
+                        (w & 0xFFF, 12)
+                    } else {
+                        (w & 0xFF, 8)
+                    };
+                    if mask != 0 {
+                        // The vector's last event must lie inside the sensor.
+                        if u64::from(r.base_x) + 15 - u64::from(mask.leading_zeros()) >= width {
+                            return None;
+                        }
+                        *out.get_mut(n)? = Run {
+                            t: hi | lo,
+                            x: r.base_x as u16,
+                            y: r.y,
+                            mask,
+                            p: r.vect_p,
+                        };
+                        n += 1;
+                        // A table, not `count_ones`: the baseline x86-64 target has no
+                        // `popcnt`, and its fallback is a dozen instructions.
+                        events += u32::from(POPCOUNT_12[usize::from(mask & 0xFFF)]);
+                    }
+                    r.base_x = r.base_x.saturating_add(step);
+                }
+                word::VECT_BASE_X => {
+                    r.base_x = u32::from(v11);
+                    r.vect_p = ((w >> 11) & 1) as u8;
+                }
+                word::TIME_HIGH => {
+                    let th = u32::from(w & 0xFFF);
+                    if th + WRAP_THRESHOLD <= r.time_high {
+                        return None; // a wrap: the exact path counts it
+                    }
+                    r.time_high = th;
+                    hi = r.epoch | (u64::from(th) << 12);
+                    lo = 0;
+                }
+                word::OTHERS => others += 1,
+                word::CONTINUED_4 | word::CONTINUED_12 => continued += 1,
+                _ => return None, // triggers and undefined types
             }
-            let keep = (is_x | is_vect) & u32::from(mask != 0);
-            n += keep as usize;
-            // A table, not `count_ones`: the baseline x86-64 target has no `popcnt`, and
-            // its software fallback was a dozen instructions per word. Every word but
-            // ADDR_X and the vectors has a mask of 0.
-            events += u32::from(POPCOUNT_12[mask as usize & 0xFFF]);
-            // Faults, unhandled words and time wraps send the block to the exact path:
-            // an x, a y or a vector's last event outside the sensor, a backwards TIME_HIGH.
-            let is_y = (f >> 1) & 1;
-            let th = w & 0xFFF;
-            let top = u64::from(x) + 31 - u64::from((mask | 1).leading_zeros());
-            bad |= ((f >> 8) & 1)
-                | (keep & u32::from(top >= u64::from(width)))
-                | (is_y & u32::from(v11 >= height))
-                | (((f >> 3) & 1) & u32::from(th + WRAP_THRESHOLD <= r.time_high));
-            r.y = if is_y != 0 { v11 as u16 } else { r.y };
-            // TIME_LOW and TIME_HIGH.
-            let is_tl = f & 4 != 0;
-            let is_th = f & 8 != 0;
-            r.time_high = if is_th { th } else { r.time_high };
-            let t_high = r.epoch | (u64::from(th) << 12);
-            r.t_high = if is_th { t_high } else { r.t_high };
-            let t_low = r.t_high | u64::from(th);
-            r.t = if is_th {
-                t_high
-            } else if is_tl {
-                t_low
-            } else {
-                r.t
-            };
-            // VECT_BASE_X, and the base's step past a vector (12 or 8).
-            let is_vb = f & 16 != 0;
-            r.base_x = if is_vb { v11 } else { r.base_x };
-            r.vect_p = if is_vb { bit11 as u8 } else { r.vect_p };
-            r.base_x = r.base_x.saturating_add((f >> 9) & 15);
-            // OTHERS and CONTINUED: counted.
-            others += u64::from((f >> 6) & 1);
-            continued += u64::from((f >> 7) & 1);
         }
-        if bad != 0 {
-            return None;
-        }
+        r.t_high = hi;
+        r.t = hi | lo;
         self.regs = r;
         let s = &mut self.stats;
         s.events += u64::from(events);
