@@ -221,6 +221,7 @@ impl Detector {
             acc ^= self.st.get(k).map_or(0, |h| h.pulse);
         }
         core::hint::black_box(acc);
+        let limits = self.limits;
         for r in runs {
             if r.t >= self.t_end {
                 self.advance(r.t, on_window);
@@ -245,18 +246,20 @@ impl Detector {
                 continue;
             }
             let idx = y * self.width + x;
-            self.win_events += self.update_run(idx, usize::from(r.p & 1), r.t as u32, m);
+            let q = usize::from(r.p & 1);
+            self.win_events += self.update_run(&limits, idx, q, r.t as u32, m);
         }
     }
 
     /// The events of one run inside the sensor: polarity `q` at time `t` on the pixels
-    /// `idx + i` for each set bit `i` of `mask`; returns how many. The settings are
-    /// copied into locals first: the state array's stores could otherwise alias them, and
-    /// the compiler reloaded every one of them for every event. Events are counted in the
-    /// loop: `count_ones` is a dozen instructions on the baseline x86-64 target.
+    /// `idx + i` for each set bit `i` of `mask`; returns how many. The settings come as
+    /// the caller's local copy `limits` and the rest is copied into locals: the state
+    /// array's stores could otherwise alias them, and the compiler reloaded every one of
+    /// them for every event. Events are counted in the loop: `count_ones` is a dozen
+    /// instructions on the baseline x86-64 target.
     #[inline(always)]
-    fn update_run(&mut self, idx: usize, q: usize, t: u32, mask: u32) -> u64 {
-        let (limits, stamp, plane) = (self.limits, self.stamp, self.plane);
+    fn update_run(&mut self, limits: &Limits, idx: usize, q: usize, t: u32, mask: u32) -> u64 {
+        let (stamp, plane) = (self.stamp, self.plane);
         let (st, active) = (&mut self.st[..], &mut self.active);
         let off = q * plane;
         let mut m = mask;
@@ -268,7 +271,7 @@ impl Detector {
             let Some(h) = st.get_mut(i + off) else {
                 continue;
             };
-            if h.step(t, stamp, &limits) {
+            if h.step(t, stamp, limits) {
                 list(st, active, plane, stamp, i, i + off);
             }
         }

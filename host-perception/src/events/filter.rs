@@ -294,6 +294,9 @@ impl Half {
         let pulse = dt >= l.burst_us;
         let per = dt / PERIOD_UNIT_US;
         let a = u32::from(meta & AGREE);
+        if a == 0 {
+            return self.step_unagreed(t, pulse, per, meta, l);
+        }
         let prev = u32::from(self.period);
         let tol = (prev * l.tol_q10) >> 10;
         let agrees = (a > 0) & (per.abs_diff(prev) <= tol);
@@ -313,6 +316,24 @@ impl Half {
         let keep = u32::from(pulse).wrapping_sub(1);
         self.pulse = (t & !keep) | (self.pulse & keep);
         let a = if pulse { next } else { a };
+        self.meta = (meta & !AGREE) | a as u8;
+        pulse & (a >= u32::from(l.periods)) & (meta & LISTED == 0)
+    }
+
+    /// [`Half::step`] for a polarity with no agreeing period (`meta`'s agree count is 0,
+    /// `meta` already restamped): neither the agreement nor the missed-pulse test can hold,
+    /// so a pulse only takes its period if it lies in the band. Most entries are here
+    /// (all of the background's), so the common case skips the tolerance products; whether
+    /// it is taken follows the entry's history (on noise, only the events after an
+    /// interval that happened to lie in the band take the other way).
+    #[inline(always)]
+    fn step_unagreed(&mut self, t: u32, pulse: bool, per: u32, meta: u8, l: &Limits) -> bool {
+        let in_band = (per >= l.pmin) & (per <= l.pmax);
+        let take = u16::from(pulse & in_band).wrapping_neg();
+        self.period = (per as u16 & take) | (self.period & !take);
+        let keep = u32::from(pulse).wrapping_sub(1);
+        self.pulse = (t & !keep) | (self.pulse & keep);
+        let a = u32::from(pulse & in_band);
         self.meta = (meta & !AGREE) | a as u8;
         pulse & (a >= u32::from(l.periods)) & (meta & LISTED == 0)
     }
