@@ -26,12 +26,15 @@
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
+use subtrack_live::run::STALL_HOLD;
 use subtrack_testkit::netns;
 
 mod run_util;
 use run_util::{only_file, recorded_commands, replayed_commands, topic_counts};
 
 const BIN: &str = env!("CARGO_BIN_EXE_subtrack");
+/// One served pair at a time: two would share the cores and miss real time more.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 /// PX4's AUTO.LOITER (Hold): main mode 4 (AUTO), sub mode 3 (LOITER).
 const PX4_HOLD: u32 = 0x0304_0000;
 
@@ -77,6 +80,10 @@ struct Served {
     dir: PathBuf,
     metrics: serde_json::Value,
     sim_ok: bool,
+    /// `run`'s standard error.
+    run_log: String,
+    /// `run`'s recording.
+    recording: PathBuf,
 }
 
 impl Served {
@@ -90,10 +97,10 @@ impl Served {
     }
 }
 
-/// `sim --serve` and `run` as two processes; asserts the run-side contract (stop,
-/// recording, parity) and returns the simulator's verdict.
-fn serve_and_run() -> Served {
-    let dir = temp_dir("e2e");
+/// `sim --serve` and `run` (with `extra` arguments) as two processes; asserts the
+/// run-side contract (stop, recording, parity) and returns the simulator's verdict.
+fn serve_and_run(name: &str, extra: &[&str]) -> Served {
+    let dir = temp_dir(name);
     let port = free_port().to_string();
     let ap = format!("127.0.0.1:{port}");
     let sim_dir = dir.join("sim");
@@ -117,19 +124,18 @@ fn serve_and_run() -> Served {
     std::fs::write(&cfg, "[mavlink]\narm = true\n").unwrap();
     let rec = dir.join("rec");
     let run_err = dir.join("run.err");
-    let run = spawn(
-        &[
-            "--config",
-            cfg.to_str().unwrap(),
-            "run",
-            "--autopilot",
-            &format!("udpout:{ap}"),
-            "--record",
-            rec.to_str().unwrap(),
-        ],
-        &dir.join("run.out"),
-        &run_err,
-    );
+    let udp = format!("udpout:{ap}");
+    let mut args = vec![
+        "--config",
+        cfg.to_str().unwrap(),
+        "run",
+        "--autopilot",
+        &udp,
+        "--record",
+        rec.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    let run = spawn(&args, &dir.join("run.out"), &run_err);
     // The scenario is 11 s of simulated time, in real time, after discovery.
     let over = wait_for_text(&sim_err, "scenario over", Duration::from_secs(45));
     Command::new("kill")
@@ -214,15 +220,18 @@ fn serve_and_run() -> Served {
         dir,
         metrics,
         sim_ok: sim_status.success(),
+        run_log: rerr,
+        recording: file,
     }
 }
 
 #[test]
 fn sim_serve_and_run_follow_the_person_as_two_processes() {
+    let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     if !netns::isolate("sim_serve_and_run_follow_the_person_as_two_processes") {
         return;
     }
-    let s = serve_and_run();
+    let s = serve_and_run("e2e", &[]);
     for name in ["robot kept up", "no NaN commands"] {
         let (ok, detail) = s.check(name);
         assert!(ok, "{name}: {detail}");
@@ -242,5 +251,88 @@ fn sim_serve_and_run_follow_the_person_as_two_processes() {
     } else if !failed.is_empty() {
         println!("known failure, scenario thresholds missed: {failed:?}");
     }
+    let _ = std::fs::remove_dir_all(&s.dir);
+}
+
+/// The `std_msgs/String` texts of `topic`, with their log times (ns).
+fn recorded_texts(file: &Path, topic: &str) -> Vec<(u64, String)> {
+    let f = std::fs::File::open(file).unwrap();
+    let len = f.metadata().unwrap().len();
+    let mut r = subtrack_perception::replay::log::LogReader::new(std::io::BufReader::new(f), len);
+    let mut out = Vec::new();
+    while let Some(m) = r.next_message().unwrap() {
+        if m.channel.topic == topic {
+            let n = u32::from_le_bytes(m.data[4..8].try_into().unwrap()) as usize;
+            let text = String::from_utf8_lossy(&m.data[8..8 + n - 1]).into_owned();
+            out.push((m.log_time, text));
+        }
+    }
+    out
+}
+
+/// A fault while running: the pipeline (node, solver, link) stops turning for 0.8 s,
+/// 6 s after `run` started (the robot following). The stalled-stage watchdog reports it
+/// (limit: `mavlink.perception_stale_s`, 0.5 s), no setpoint leaves during it, and the
+/// robot is held at zero for [`STALL_HOLD`] (1 s) after it before following again;
+/// parity, the recording and the safe stop hold as in the run without the fault. (On
+/// the loaded 2-core machine the loop turned again 1.01 s after its last turn, the
+/// backlog included, so the simulated PX4's offboard-loss failsafe took the rover to
+/// Hold too.)
+#[test]
+fn a_stalled_pipeline_is_reported_and_the_robot_held() {
+    let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    if !netns::isolate("a_stalled_pipeline_is_reported_and_the_robot_held") {
+        return;
+    }
+    let s = serve_and_run("stall", &["--fault-stall-pipeline", "6:0.8"]);
+    let log = &s.run_log;
+    assert!(
+        log.contains("watchdog: stage pipeline stalled"),
+        "stall not reported at once:\n{log}"
+    );
+    assert!(log.contains("1 stage stalls"), "{log}");
+    let links = recorded_texts(&s.recording, "/subtrack/run/link");
+    let (t_stall, stalled) = links
+        .iter()
+        .find(|(_, l)| l.starts_with("watchdog: stage pipeline stalled"))
+        .expect("the stall is in the recording");
+    let (t_back, back) = links
+        .iter()
+        .find(|(_, l)| l.starts_with("watchdog: stage pipeline turns again after"))
+        .expect("the recovery is in the recording");
+    let stalled_ms: u64 = back
+        .split_whitespace()
+        .nth(6)
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("{back}"));
+    assert!(
+        (790..1500).contains(&stalled_ms),
+        "{back} (injected 800 ms); {stalled}"
+    );
+    // Setpoints handed to the link: none while stalled, a zero at the recovery, and the
+    // next non-zero one no sooner than STALL_HOLD after it.
+    let sp = recorded_commands(&s.recording, "/subtrack/run/setpoint");
+    let before = sp
+        .iter()
+        .rev()
+        .find(|c| c.0 < *t_stall)
+        .expect("driving before");
+    let gap_ms = (t_back - before.0) / 1_000_000;
+    assert!(gap_ms >= 790, "a setpoint {gap_ms} ms before the recovery");
+    let after: Vec<_> = sp.iter().filter(|c| c.0 >= *t_back).collect();
+    assert_eq!(
+        f64::from_bits(after[0].1),
+        0.0,
+        "no zero setpoint at the recovery"
+    );
+    let resumed = after
+        .iter()
+        .find(|c| f64::from_bits(c.1) != 0.0)
+        .expect("following never resumed after the hold");
+    let held_ms = (resumed.0 - t_back) / 1_000_000;
+    assert!(
+        u128::from(held_ms) + 10 >= STALL_HOLD.as_millis(),
+        "following resumed {held_ms} ms after the stall ended (hold: 1 s)"
+    );
     let _ = std::fs::remove_dir_all(&s.dir);
 }

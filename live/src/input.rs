@@ -141,15 +141,18 @@ pub enum Event {
     Failed(usize, String),
 }
 
-/// Reads `sub` until `stop` is set, sending each message as a [`Sample`].
+/// Reads `sub` until `stop` is set, sending each message as a [`Sample`]; `beat`s at
+/// every turn (at least every 50 ms while the thread runs).
 pub fn run_ros2(
     index: usize,
     ros_type: &'static str,
     mut sub: RawSubscription,
     tx: SyncSender<Event>,
     stop: Arc<AtomicBool>,
+    beat: crate::watchdog::Beat,
 ) {
     while !stop.load(Ordering::Relaxed) {
+        beat.beat();
         let m = match sub.recv(Duration::from_millis(50)) {
             Ok(Some(m)) => m,
             Ok(None) => continue,

@@ -10,6 +10,7 @@ pub mod publish;
 pub mod recorder;
 pub mod run;
 pub mod stats;
+pub mod watchdog;
 
 pub use error::LiveError;
 pub use input::{InputPlan, Sample, SourcePlan, plan};

@@ -151,7 +151,13 @@ pub(crate) struct Running {
     stop: Arc<AtomicBool>,
     pub(crate) rx: Receiver<Event>,
     pub(crate) opened: Vec<bool>,
+    /// The input threads' stages (`input NAME`), for `run`'s stalled-stage watchdog.
+    pub(crate) watchdog: Option<crate::watchdog::Watchdog>,
 }
+
+/// How long an input thread may go without a turn before it counts as stalled (its
+/// loop turns at least every 200 ms).
+pub const INPUT_STALL: Duration = Duration::from_secs(1);
 
 pub(crate) fn start(
     cfg: &RobotConfig,
@@ -175,6 +181,7 @@ pub(crate) fn start(
         stop,
         rx,
         opened: vec![false; plans.len()],
+        watchdog: Some(crate::watchdog::Watchdog::new(Instant::now())),
     };
     for (i, p) in plans.iter().enumerate() {
         run.opened[i] = spawn_input(&mut run, i, p, tx.clone())?;
@@ -191,15 +198,26 @@ fn spawn_input(
 ) -> Result<bool, LiveError> {
     let stop = run.stop.clone();
     let thread = std::thread::Builder::new().name(format!("input-{}", p.name));
+    let opens = matches!(
+        (&p.source, &run.node),
+        (SourcePlan::Ros2 { .. }, Some(_)) | (SourcePlan::OusterUdp(_), _)
+    );
+    if !opens {
+        return Ok(false);
+    }
+    let beat = match run.watchdog.as_mut() {
+        Some(w) => w.stage(&format!("input {}", p.name), INPUT_STALL),
+        None => crate::watchdog::Watchdog::new(Instant::now()).stage(p.name, INPUT_STALL),
+    };
     let handle = match (&p.source, &run.node) {
         (SourcePlan::Ros2 { topic }, Some(node)) => {
             let sub = open_ros2(node, p, topic)?;
             let ty = p.ros_type;
-            thread.spawn(move || run_ros2(i, ty, sub, tx, stop))
+            thread.spawn(move || run_ros2(i, ty, sub, tx, stop, beat))
         }
         (SourcePlan::OusterUdp(o), _) => {
             let input = crate::ouster::open(p.name, o)?;
-            thread.spawn(move || crate::ouster::run(i, input, tx, stop))
+            thread.spawn(move || crate::ouster::run(i, input, tx, stop, beat))
         }
         _ => return Ok(false),
     };

@@ -59,9 +59,17 @@ fn now_ns() -> u64 {
 }
 
 /// Receives frames until `stop` is set, sending each as a PointCloud2 [`Sample`]
-/// stamped with the frame's first column time (the sensor's clock, as ouster-ros does).
-pub fn run(index: usize, mut input: OusterInput, tx: SyncSender<Event>, stop: Arc<AtomicBool>) {
+/// stamped with the frame's first column time (the sensor's clock, as ouster-ros does);
+/// `beat`s at every turn (at least every 200 ms, the receive timeout).
+pub fn run(
+    index: usize,
+    mut input: OusterInput,
+    tx: SyncSender<Event>,
+    stop: Arc<AtomicBool>,
+    beat: crate::watchdog::Beat,
+) {
     while !stop.load(Ordering::Relaxed) {
+        beat.beat();
         let mut out = Vec::new();
         let got = input.rx.receive(|frame, info: &FrameInfo| {
             if info.columns_received == 0 {

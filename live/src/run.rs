@@ -17,6 +17,7 @@
 use crate::input::Event as InputEvent;
 use crate::listen::{Running, describe, start};
 use crate::recorder::{self, RecordOptions, Recorder};
+use crate::watchdog::{Beat, Transition, Watchdog};
 use crate::{InputPlan, LiveError, SourcePlan, plan};
 use std::io::Write;
 use std::path::PathBuf;
@@ -49,6 +50,19 @@ pub const TOPIC_LINK: &str = "/subtrack/run/link";
 pub const TOPIC_HEALTH: &str = "/subtrack/health";
 /// Output topic: the latency summary written when the run ends, JSON.
 pub const TOPIC_SUMMARY: &str = "/subtrack/run/summary";
+/// After the pipeline stage recovers from a stall, the robot stays stopped this long
+/// (the commands of the cycles that piled up are stale).
+pub const STALL_HOLD: Duration = Duration::from_secs(1);
+
+/// A stall to inject into the pipeline stage (fault drills and tests): the loop that
+/// runs the fusion node and the solver stops turning for `duration`, `at` after the start.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StallFault {
+    /// When, after the start.
+    pub at: Duration,
+    /// How long.
+    pub duration: Duration,
+}
 
 /// What `run` needs, all decided by the caller (config, flags, environment).
 pub struct RunOptions {
@@ -70,6 +84,8 @@ pub struct RunOptions {
     pub status_line: bool,
     /// `ROS_DOMAIN_ID`, if set.
     pub ros_domain_env: Option<String>,
+    /// A pipeline stall to inject (drills and tests); `None` on a robot.
+    pub stall_fault: Option<StallFault>,
 }
 
 /// Latency from the last datum of a cycle to its setpoint leaving the socket.
@@ -138,6 +154,8 @@ pub struct RunReport {
     pub started: bool,
     /// Times the input watchdog stopped the robot.
     pub watchdog_stops: u64,
+    /// Stages the stalled-stage watchdog found stalled (each stall once).
+    pub stalls: Vec<String>,
     /// Latency figures.
     pub latency: Latency,
     /// The stop.
@@ -153,8 +171,12 @@ impl std::fmt::Display for RunReport {
         }
         writeln!(
             f,
-            "{} cycles, {} unusable messages, {} watchdog stops; started: {}",
-            self.cycles, self.faults, self.watchdog_stops, self.started
+            "{} cycles, {} unusable messages, {} watchdog stops, {} stage stalls; started: {}",
+            self.cycles,
+            self.faults,
+            self.watchdog_stops,
+            self.stalls.len(),
+            self.started
         )?;
         writeln!(f, "latency: {}", self.latency)?;
         let s = &self.stop;
@@ -256,6 +278,10 @@ struct Rt<'a> {
     t0: Instant,
     /// `/subtrack/health` over DDS, when the run has a DDS participant.
     health: Option<subtrack_dds::RawPublisher>,
+    /// Stages stalled now (the stalled-stage watchdog).
+    stalled: Vec<String>,
+    /// The robot stays stopped until then after the pipeline recovered from a stall.
+    stall_hold_until: Option<Instant>,
 }
 
 impl Rt<'_> {
@@ -319,6 +345,7 @@ impl Rt<'_> {
         if let Some(c) = cycles.last()
             && self.started
             && !self.held_by_watchdog
+            && !self.stall_held()
         {
             let cmd = c.control.command;
             self.send(
@@ -486,6 +513,49 @@ impl Rt<'_> {
 }
 
 impl Rt<'_> {
+    /// Whether the stalled-stage watchdog holds the robot now.
+    fn stall_held(&self) -> bool {
+        !self.stalled.is_empty() || self.stall_hold_until.is_some_and(|t| Instant::now() < t)
+    }
+
+    /// A stall found or ended by the watchdog: recorded, the robot stopped.
+    fn stall(&mut self, t: Transition, status: &mut dyn Write) -> Result<(), LiveError> {
+        let line = t.to_string();
+        match t {
+            Transition::Stalled { stage, .. } => {
+                // Printed at once by the watchdog thread (this loop may be what stalled).
+                self.report.stalls.push(stage.clone());
+                self.stalled.push(stage);
+            }
+            Transition::Recovered { stage, .. } => {
+                let _ = writeln!(
+                    status,
+                    "{}{line}",
+                    if self.opts.status_line {
+                        "\r\x1b[K"
+                    } else {
+                        ""
+                    }
+                );
+                self.stalled.retain(|s| *s != stage);
+                if stage == PIPELINE {
+                    self.stall_hold_until = Some(Instant::now() + STALL_HOLD);
+                }
+            }
+        }
+        let t_ns = self.log_time(wall_ns());
+        self.record_output(
+            TOPIC_LINK,
+            recorder::STRING,
+            t_ns,
+            &recorder::string_msg(&line),
+        )?;
+        if self.started {
+            self.send(VelocityCommand::default(), t_ns)?;
+        }
+        Ok(())
+    }
+
     /// The status line's text: per-input rates, reference case, link, latency.
     fn status_text(&self, rates: &[f64]) -> String {
         let mut parts: Vec<String> = self
@@ -528,13 +598,18 @@ impl Rt<'_> {
             })
             .collect();
         format!(
-            "{{\"inputs\":[{}],\"case\":\"{}\",\"link\":\"{:?}\",\"armed\":{},\"started\":{},\"watchdog_stop\":{},\"cycles\":{},\"latency_ms\":{}}}",
+            "{{\"inputs\":[{}],\"case\":\"{}\",\"link\":\"{:?}\",\"armed\":{},\"started\":{},\"watchdog_stop\":{},\"stalled\":[{}],\"cycles\":{},\"latency_ms\":{}}}",
             inputs.join(","),
             self.last_case,
             link.state(),
             link.autopilot().is_some_and(|a| a.armed),
             self.started,
             self.held_by_watchdog,
+            self.stalled
+                .iter()
+                .map(|s| format!("\"{s}\""))
+                .collect::<Vec<_>>()
+                .join(","),
             self.report.cycles,
             lat.map_or("null".into(), |(a, b, c)| format!(
                 "{{\"p50\":{a:.3},\"p99\":{b:.3},\"max\":{c:.3}}}"
@@ -620,7 +695,16 @@ pub fn run(
     let bridge = Bridge::open(&opts.endpoint, opts.link)
         .map_err(|e| LiveError::Config(format!("autopilot {:?}: {e}", opts.endpoint)))?;
     let recorder = opts.record.clone().map(Recorder::create).transpose()?;
-    let running = start(cfg, &plans, opts.ros_domain_env.as_deref())?;
+    let mut running = start(cfg, &plans, opts.ros_domain_env.as_deref())?;
+    let mut dog = running
+        .watchdog
+        .take()
+        .unwrap_or_else(|| Watchdog::new(Instant::now()));
+    let beat = dog.stage(
+        PIPELINE,
+        Duration::from_micros(opts.link.perception_timeout_us),
+    );
+    let dog = spawn_watchdog(dog)?;
     let mut rt = Rt {
         opts,
         seen: vec![(0, None); plans.len()],
@@ -640,6 +724,8 @@ pub fn run(
         last_case: "-",
         t0: Instant::now(),
         health: None,
+        stalled: Vec::new(),
+        stall_hold_until: None,
     };
     // Reliable, keep last 10: a monitor that subscribes late still gets the latest.
     rt.health = match running.node.as_ref() {
@@ -655,9 +741,10 @@ pub fn run(
     if matches!(cfg.inputs.odometry, OdometryInput::Mavlink) {
         let _ = writeln!(status, "odometry: from the autopilot's MAVLink pose");
     }
-    let result = pump(&mut rt, &running, status);
+    let result = pump(&mut rt, &running, &dog, &beat, status);
     let opened = running.opened.clone();
     running.stop();
+    dog.stop();
     let stopped = rt.safe_stop(status);
     // The pending scans and windows: their commands are recorded (replay runs them too).
     let mut rest = Vec::new();
@@ -705,9 +792,61 @@ pub fn run(
     Ok(rt.report)
 }
 
-/// The loop: inputs in, link turns, start gate, watchdog, status, until stopped.
-fn pump(rt: &mut Rt<'_>, running: &Running, status: &mut dyn Write) -> Result<(), LiveError> {
+/// The pipeline stage's name in the stalled-stage watchdog.
+pub const PIPELINE: &str = "pipeline";
+
+/// The stalled-stage watchdog's thread: checks every 20 ms, prints each stall at once
+/// (the pipeline may be what stalled) and hands every transition to the pipeline.
+struct DogThread {
+    rx: std::sync::mpsc::Receiver<Transition>,
+    stop: Arc<AtomicBool>,
+    thread: std::thread::JoinHandle<()>,
+}
+
+impl DogThread {
+    fn stop(self) {
+        self.stop.store(true, Ordering::Relaxed);
+        let _ = self.thread.join();
+    }
+}
+
+fn spawn_watchdog(mut dog: Watchdog) -> Result<DogThread, LiveError> {
+    let (tx, rx) = std::sync::mpsc::channel();
+    let stop = Arc::new(AtomicBool::new(false));
+    let s2 = stop.clone();
+    let thread = std::thread::Builder::new()
+        .name("watchdog".into())
+        .spawn(move || {
+            while !s2.load(Ordering::Relaxed) {
+                for t in dog.check(Instant::now()) {
+                    let line = matches!(t, Transition::Stalled { .. }).then(|| t.to_string());
+                    if tx.send(t).is_err() {
+                        return;
+                    }
+                    if let Some(line) = line {
+                        eprintln!("{line}");
+                    }
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        })
+        .map_err(|source| LiveError::Thread {
+            input: "watchdog",
+            source,
+        })?;
+    Ok(DogThread { rx, stop, thread })
+}
+
+/// The loop: inputs in, link turns, start gate, watchdogs, status, until stopped.
+fn pump(
+    rt: &mut Rt<'_>,
+    running: &Running,
+    dog: &DogThread,
+    beat: &Beat,
+    status: &mut dyn Write,
+) -> Result<(), LiveError> {
     let start_at = Instant::now();
+    let mut stall = rt.opts.stall_fault;
     let mut next_tick = start_at + Duration::from_secs(1);
     let mut window: Vec<u64> = vec![0; rt.plans.len()];
     let mut last_wait = String::new();
@@ -716,6 +855,17 @@ fn pump(rt: &mut Rt<'_>, running: &Running, status: &mut dyn Write) -> Result<()
             || rt.opts.duration.is_some_and(|d| start_at.elapsed() >= d)
         {
             return Ok(());
+        }
+        beat.beat();
+        if let Some(f) = stall
+            && start_at.elapsed() >= f.at
+        {
+            // The injected fault: this loop (node, solver, link) stops turning.
+            stall = None;
+            std::thread::sleep(f.duration);
+        }
+        while let Ok(t) = dog.rx.try_recv() {
+            rt.stall(t, status)?;
         }
         for _ in 0..64 {
             match running.rx.try_recv() {

@@ -34,6 +34,32 @@ pub struct Args {
     /// Stop (safely) after this many seconds; default: until SIGINT or SIGTERM.
     #[arg(long, value_name = "S")]
     pub seconds: Option<f64>,
+    /// Fault drill: the pipeline (fusion node, solver, link) stops turning for FOR
+    /// seconds, AT seconds after the start; the stalled-stage watchdog must report it
+    /// and keep the robot stopped (docs/deploy.md).
+    #[arg(long, value_name = "AT:FOR")]
+    pub fault_stall_pipeline: Option<String>,
+}
+
+/// `AT:FOR` in seconds, both finite and ≥ 0.
+fn stall_fault(text: &str) -> Result<subtrack_live::run::StallFault> {
+    let bad = || {
+        crate::output::usage(format!(
+            "--fault-stall-pipeline {text}: expected AT:FOR in seconds, e.g. 5:1.5"
+        ))
+    };
+    let (a, f) = text.split_once(':').ok_or_else(bad)?;
+    let secs = |x: &str| {
+        x.trim()
+            .parse::<f64>()
+            .ok()
+            .and_then(|v| Duration::try_from_secs_f64(v).ok())
+            .ok_or_else(bad)
+    };
+    Ok(subtrack_live::run::StallFault {
+        at: secs(a)?,
+        duration: secs(f)?,
+    })
 }
 
 /// Arguments of `subtrack recover`.
@@ -90,8 +116,14 @@ pub fn run(args: Args, cfg: &RobotConfig) -> Result<()> {
         interrupt,
         status_line: stderr.is_terminal(),
         ros_domain_env: std::env::var("ROS_DOMAIN_ID").ok(),
+        stall_fault: args
+            .fault_stall_pipeline
+            .as_deref()
+            .map(stall_fault)
+            .transpose()?,
     };
-    let report = run_live(cfg, &opts, &mut stderr.lock())?;
+    // Not locked for the whole run: the watchdog thread prints a stall at once.
+    let report = run_live(cfg, &opts, &mut std::io::stderr())?;
     err!("{report}");
     Ok(())
 }
