@@ -190,7 +190,25 @@ fn serve_and_run(name: &str, extra: &[&str]) -> Served {
             "{topic} recorded vs received"
         );
     }
-    assert_eq!(counts.get("/subtrack/run/summary").copied(), Some(1));
+    // The summary: the figures printed on exit, as JSON (checked against that text).
+    let summary = recorded_texts(&file, "/subtrack/run/summary");
+    assert_eq!(summary.len(), 1, "{summary:?}");
+    let j: serde_json::Value = serde_json::from_str(&summary[0].1).unwrap();
+    let lat = &j["latency_ms"];
+    let printed = format!(
+        "latency: p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms over {} setpoints",
+        lat["p50"].as_f64().unwrap(),
+        lat["p99"].as_f64().unwrap(),
+        lat["max"].as_f64().unwrap(),
+        lat["count"].as_u64().unwrap()
+    );
+    assert!(rerr.contains(&printed), "{printed:?} not printed:\n{rerr}");
+    assert_eq!(
+        j["messages"]["lidar"].as_u64(),
+        counts.get("/ouster/points").copied()
+    );
+    assert_eq!(j["stop"]["hold_confirmed"], true);
+    assert!(j["stage_s"]["control"].as_f64().unwrap() > 0.0, "{j}");
 
     // Parity: replay of the recording computes the live run's commands bit for bit.
     let live = recorded_commands(&file, "/subtrack/run/cmd");

@@ -348,12 +348,14 @@ impl Rt<'_> {
             && !self.stall_held()
         {
             let cmd = c.control.command;
+            // Recorded at the time it is handed to the link, not the datum's.
+            let t = self.log_time(wall_ns());
             self.send(
                 VelocityCommand {
                     v: cmd.v,
                     omega: cmd.omega,
                 },
-                log_ns,
+                t,
             )?;
             self.pending = receive_ns;
         }
@@ -617,6 +619,44 @@ impl Rt<'_> {
         )
     }
 
+    /// The summary written to [`TOPIC_SUMMARY`] at the end: latency, counts, the stop,
+    /// the stalls and the node's compute time per stage (s), as JSON.
+    fn summary_json(&self) -> String {
+        let r = &self.report;
+        let latency = r.latency.summary_ms().map_or("null".into(), |(a, b, c)| {
+            format!(
+                "{{\"p50\":{a:.3},\"p99\":{b:.3},\"max\":{c:.3},\"count\":{}}}",
+                r.latency.count()
+            )
+        });
+        let messages: Vec<String> = self
+            .plans
+            .iter()
+            .zip(&self.seen)
+            .map(|(p, (n, _))| format!("\"{}\":{n}", p.name))
+            .collect();
+        let st = self.node.times();
+        let stalls: Vec<String> = r.stalls.iter().map(|s| format!("\"{s}\"")).collect();
+        format!(
+            "{{\"latency_ms\":{latency},\"cycles\":{},\"seconds\":{:.3},\"messages\":{{{}}},\"unusable\":{},\"watchdog_stops\":{},\"stalls\":[{}],\"stop\":{{\"zero_setpoints\":{},\"hold_requested\":{},\"hold_confirmed\":{},\"disarm_sent\":{}}},\"stage_s\":{{\"events\":{:.6},\"lidar_filter\":{:.6},\"lidar_cluster\":{:.6},\"fuse\":{:.6},\"control\":{:.6}}}}}",
+            r.cycles,
+            self.t0.elapsed().as_secs_f64(),
+            messages.join(","),
+            r.faults,
+            r.watchdog_stops,
+            stalls.join(","),
+            r.stop.zero_setpoints,
+            r.stop.hold_requested,
+            r.stop.hold_confirmed,
+            r.stop.disarm_sent,
+            st.events.as_secs_f64(),
+            st.lidar_filter.as_secs_f64(),
+            st.lidar_cluster.as_secs_f64(),
+            st.fuse.as_secs_f64(),
+            st.control.as_secs_f64(),
+        )
+    }
+
     /// Zero setpoints for [`STOP_ZERO`], Hold, and a disarm if this run armed.
     fn safe_stop(&mut self, status: &mut dyn Write) -> Result<(), LiveError> {
         let streaming = matches!(
@@ -758,18 +798,7 @@ pub fn run(
     if opts.status_line {
         let _ = writeln!(status);
     }
-    let summary = format!(
-        "{{\"latency_ms\":{},\"cycles\":{},\"seconds\":{:.3}}}",
-        rt.report
-            .latency
-            .summary_ms()
-            .map_or("null".into(), |(a, b, c)| format!(
-                "{{\"p50\":{a:.3},\"p99\":{b:.3},\"max\":{c:.3},\"count\":{}}}",
-                rt.report.latency.count()
-            )),
-        rt.report.cycles,
-        rt.t0.elapsed().as_secs_f64()
-    );
+    let summary = rt.summary_json();
     let t = rt.log_time(wall_ns());
     rt.record_output(
         TOPIC_SUMMARY,
