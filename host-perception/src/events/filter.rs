@@ -329,11 +329,12 @@ impl Half {
     #[inline(always)]
     fn step_unagreed(&mut self, t: u32, pulse: bool, per: u32, meta: u8, l: &Limits) -> bool {
         let in_band = (per >= l.pmin) & (per <= l.pmax);
-        let take = u16::from(pulse & in_band).wrapping_neg();
-        self.period = (per as u16 & take) | (self.period & !take);
-        let keep = u32::from(pulse).wrapping_sub(1);
-        self.pulse = (t & !keep) | (self.pulse & keep);
-        let a = u32::from(pulse & in_band);
+        // `select_unpredictable`: written as masks, these were compiled to branches on
+        // `pulse`, a coin toss on motion (two events per pixel per edge).
+        let take = pulse & in_band;
+        self.period = core::hint::select_unpredictable(take, per as u16, self.period);
+        self.pulse = core::hint::select_unpredictable(pulse, t, self.pulse);
+        let a = u32::from(take);
         self.meta = (meta & !AGREE) | a as u8;
         pulse & (a >= u32::from(l.periods)) & (meta & LISTED == 0)
     }
