@@ -894,7 +894,14 @@ fn run_loop(
             }
             let f = std::fs::File::create(p).map_err(io_err("create the MCAP log"))?;
             let w: Box<dyn WriteSeek> = Box::new(io::BufWriter::new(f));
-            Some(McapLogWriter::new(w, "ros2")?.with_points(*points))
+            // The demo's bag: event images too, at the level that keeps it under
+            // 100 MB a minute (docs/benchmarks.md).
+            let level = subtrack_perception::replay::writer::SIM_ZSTD_LEVEL;
+            Some(
+                McapLogWriter::with_level(w, "ros2", level)?
+                    .with_points(*points)
+                    .with_event_images(),
+            )
         }
         LogTarget::Memory => {
             let w: Box<dyn WriteSeek> = Box::new(memory.clone());

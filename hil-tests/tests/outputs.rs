@@ -141,6 +141,118 @@ fn assert_bag(b: &Value, point_step: u64) {
     );
 }
 
+/// The demo's event images (`sensor_msgs/msg/Image`, rgb8, the sensor's size, in the
+/// camera frame, with events drawn) and the configured calibration beside them.
+fn assert_event_images(b: &Value) {
+    let images = b["topics"]["/subtrack/events/image"]["count"]
+        .as_u64()
+        .unwrap_or(0);
+    let cycles = b["topics"]["/subtrack/reference"]["count"]
+        .as_u64()
+        .unwrap();
+    // One per cycle with an event window: all but the first few of the demo's.
+    assert!(
+        images + 10 >= cycles && images <= cycles,
+        "{images} of {cycles}"
+    );
+    assert_eq!(
+        b["topics"]["/subtrack/events/camera_info"]["count"], images,
+        "{b}"
+    );
+    let i = &b["images"]["/subtrack/events/image"];
+    assert_eq!(i["sizes"], serde_json::json!([[1280, 720]]), "{b}");
+    assert_eq!(i["encodings"], serde_json::json!(["rgb8"]), "{b}");
+    assert!(i["lit_max"].as_u64().unwrap() > 1_000, "{b}");
+    assert_eq!(strings(&b["frames"]["/subtrack/events/image"]), ["camera"]);
+    let c = &b["camera_info"]["/subtrack/events/camera_info"];
+    // The shipped configuration's intrinsics (config/pioneer3at-os0-evk4.toml).
+    assert_eq!(
+        c["k"],
+        serde_json::json!([823.0, 0.0, 640.0, 0.0, 823.0, 360.0, 0.0, 0.0, 1.0]),
+        "{b}"
+    );
+    assert_eq!(c["size"], serde_json::json!([1280, 720]), "{b}");
+}
+
+/// The leaves of a layout's mosaic (panel ids).
+fn mosaic_leaves(node: &Value, out: &mut Vec<String>) {
+    match node {
+        Value::String(id) => out.push(id.clone()),
+        Value::Object(o) => {
+            for k in ["first", "second"] {
+                mosaic_leaves(&o[k], out);
+            }
+        }
+        other => panic!("layout node {other}"),
+    }
+}
+
+/// Every topic the shipped layout (`docs/foxglove-layout.json`) names is one the demo's
+/// bag writes, with the type its panel draws; the frames it follows are in the tree;
+/// its mosaic places each configured panel once.
+fn assert_layout_fits(b: &Value) {
+    let text = std::fs::read_to_string(workspace().join("docs/foxglove-layout.json")).unwrap();
+    let l: Value = serde_json::from_str(&text).unwrap();
+    let panels = l["configById"].as_object().unwrap();
+    let mut named = Vec::new();
+    for p in panels.values() {
+        named.extend(
+            p["topics"]
+                .as_object()
+                .into_iter()
+                .flat_map(|t| t.keys().cloned()),
+        );
+        let im = &p["imageMode"];
+        for k in ["imageTopic", "calibrationTopic"] {
+            named.extend(im[k].as_str().map(str::to_owned));
+        }
+        named.extend(
+            im["annotations"]
+                .as_object()
+                .into_iter()
+                .flat_map(|t| t.keys().cloned()),
+        );
+        for path in p["paths"].as_array().into_iter().flatten() {
+            let v = path["value"].as_str().unwrap();
+            named.push(v.split_once('.').unwrap().0.to_owned());
+        }
+    }
+    assert!(named.len() >= 9, "{named:?}");
+    for t in &named {
+        assert!(
+            b["topics"][t]["count"].as_u64().unwrap_or(0) > 0,
+            "the layout names {t}, which the demo's bag does not write: {b}"
+        );
+    }
+    for (t, ty) in [
+        ("/subtrack/events/image", "sensor_msgs/msg/Image"),
+        ("/subtrack/events/camera_info", "sensor_msgs/msg/CameraInfo"),
+        ("/subtrack/target_distance", "std_msgs/msg/Float64"),
+        ("/subtrack/cmd_vel", "geometry_msgs/msg/Twist"),
+        ("/ouster/points", "sensor_msgs/msg/PointCloud2"),
+    ] {
+        assert!(named.iter().any(|n| n == t), "{t} not in the layout");
+        assert_eq!(b["topics"][t]["type"], ty, "{t}");
+    }
+    let scene = &l["configById"]["3D!scene"];
+    for f in [&scene["followTf"], &scene["layers"]["grid"]["frameId"]] {
+        let f = f.as_str().unwrap();
+        let in_tree = b["tf_edges"]["/tf"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .chain(b["tf_edges"]["/tf_static"].as_array().unwrap())
+            .any(|e| e.as_str().unwrap().split('>').any(|x| x == f));
+        assert!(in_tree, "the layout follows {f}, not in the bag's tree");
+    }
+    let mut leaves = Vec::new();
+    mosaic_leaves(&l["layout"], &mut leaves);
+    leaves.sort();
+    let mut ids: Vec<_> = panels.keys().cloned().collect();
+    ids.sort();
+    assert_eq!(leaves, ids);
+}
+
 #[test]
 fn demo_and_its_replays_are_valid_for_their_readers() {
     let d = scratch("demo");
@@ -162,6 +274,8 @@ fn demo_and_its_replays_are_valid_for_their_readers() {
     let bags = bag_check(&[&run, &replays[0], &replays[1]]);
     // The demo's default: compact clouds (x, y, z, reflectivity).
     assert_bag(&bags[0], 13);
+    assert_event_images(&bags[0]);
+    assert_layout_fits(&bags[0]);
     // The replay outputs are Foxglove files, and say so: not the ros2 profile.
     for b in &bags[1..] {
         assert_eq!(b["bag"], false, "{b}");
@@ -193,6 +307,11 @@ fn demo_and_its_replays_are_valid_for_their_readers() {
             f["by_schema"]["foxglove.SceneUpdate"].as_u64().unwrap() > 100,
             "{f}"
         );
+        // The event image of every cycle with a window, and the calibration beside it.
+        let images = f["by_schema"]["foxglove.RawImage"].as_u64().unwrap_or(0);
+        assert!(images > 600, "{f}");
+        assert_eq!(f["by_schema"]["foxglove.CameraCalibration"], images, "{f}");
+        assert_eq!(strings(&f["frames"]["/subtrack/events/image"]), ["camera"]);
     }
     let _ = std::fs::remove_dir_all(&d);
 }

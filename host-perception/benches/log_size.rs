@@ -3,14 +3,26 @@
 //! `--record-points full`) through `McapLogWriter` and prints MB, MB per minute of log
 //! and write seconds. The figures behind `ZSTD_LEVEL` (docs/benchmarks.md).
 //!
-//! `cargo bench -p subtrack-perception --bench log_size -- PATH/run.mcap`
-//! (without a path it prints this usage and exits).
+//! `cargo bench -p subtrack-perception --bench log_size -- PATH/run.mcap
+//! [--only-compact] [--levels 3,6] [--skip TOPIC,TOPIC]` (without a path it prints this usage and exits).
 #![allow(missing_docs, clippy::unwrap_used, clippy::expect_used)]
 
 use std::io::Cursor;
 use std::time::Instant;
 use subtrack_perception::replay::McapLogWriter;
 use subtrack_perception::replay::writer::PointRecord;
+
+/// `--levels 3,6`: only these zstd levels.
+fn chosen_levels() -> Option<Vec<u32>> {
+    let args: Vec<String> = std::env::args().collect();
+    let i = args.iter().position(|a| a == "--levels")?;
+    Some(
+        args.get(i + 1)?
+            .split(',')
+            .map(|l| l.parse().expect("--levels takes numbers like 3,6"))
+            .collect(),
+    )
+}
 
 fn main() {
     let Some(path) = std::env::args().skip(1).find(|a| a.ends_with(".mcap")) else {
@@ -33,6 +45,14 @@ fn main() {
         msgs.len(),
         minutes * 60.0
     );
+    // `--skip TOPIC,TOPIC`: leave these topics out (to measure what each costs).
+    let args: Vec<String> = std::env::args().collect();
+    let skipped: Vec<&str> = args
+        .iter()
+        .position(|a| a == "--skip")
+        .and_then(|i| args.get(i + 1))
+        .map(|t| t.split(',').collect())
+        .unwrap_or_default();
     println!("mode     level      MB   MB/min  write s");
     for (mode, points) in [
         ("full", PointRecord::Full),
@@ -42,17 +62,20 @@ fn main() {
         if std::env::args().any(|a| a == "--only-compact") && points != PointRecord::Compact {
             continue;
         }
-        let levels: &[u32] = if points == PointRecord::None {
-            &[3]
+        let levels: Vec<u32> = if points == PointRecord::None {
+            vec![3]
         } else {
-            &[1, 3, 6, 9, 12]
+            chosen_levels().unwrap_or_else(|| vec![1, 3, 6, 9, 12])
         };
-        for &level in levels {
+        for level in levels {
             let started = Instant::now();
             let mut w = McapLogWriter::with_level(Cursor::new(Vec::new()), "ros2", level)
                 .unwrap()
                 .with_points(points);
             for m in &msgs {
+                if skipped.contains(&m.channel.topic.as_str()) {
+                    continue;
+                }
                 let s = m.channel.schema.as_ref().unwrap();
                 w.write_cdr(&m.channel.topic, &s.name, m.log_time, &m.data)
                     .unwrap();

@@ -321,6 +321,8 @@ fn replay_runs_on_a_bag_written_by_rosbags() {
         ("/tf", "foxglove.FrameTransforms"),
         ("/tf_static", "foxglove.FrameTransforms"),
         ("/subtrack/event_clusters", "foxglove.ImageAnnotations"),
+        ("/subtrack/events/image", "foxglove.RawImage"),
+        ("/subtrack/events/camera_info", "foxglove.CameraCalibration"),
         ("/subtrack/event_rays", "foxglove.SceneUpdate"),
         ("/subtrack/lidar_clusters", "foxglove.SceneUpdate"),
         ("/subtrack/target", "foxglove.SceneUpdate"),

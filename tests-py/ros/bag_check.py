@@ -36,6 +36,21 @@ def record_frames(out, ts, type_name, topic, data):
             edge = f"{t.header.frame_id}>{t.child_frame_id}"
             if edge not in e:
                 e.append(edge)
+    elif type_name == "sensor_msgs/msg/Image":
+        # An image a viewer can draw: the data is exactly step * height, step covers width.
+        bpp = {"rgb8": 3, "bgr8": 3, "mono8": 1}.get(msg.encoding)
+        i = out["images"].setdefault(topic, {"sizes": [], "encodings": [], "lit_max": 0})
+        if (msg.width, msg.height) not in [tuple(x) for x in i["sizes"]]:
+            i["sizes"].append([msg.width, msg.height])
+        if msg.encoding not in i["encodings"]:
+            i["encodings"].append(msg.encoding)
+        if bpp is None or msg.step < msg.width * bpp or len(msg.data) != msg.step * msg.height:
+            out["errors"].append(f"{topic}: image {msg.width}x{msg.height} {msg.encoding} step {msg.step}, {len(msg.data)} bytes")
+        else:
+            lit = int((msg.data.reshape(msg.height, msg.step)[:, : msg.width * bpp].reshape(-1, bpp).max(axis=1) > 0).sum())
+            i["lit_max"] = max(i["lit_max"], lit)
+    elif type_name == "sensor_msgs/msg/CameraInfo":
+        out["camera_info"][topic] = {"size": [msg.width, msg.height], "k": [float(v) for v in msg.k], "model": msg.distortion_model}
     elif type_name == "sensor_msgs/msg/PointCloud2":
         steps = out["point_steps"].setdefault(topic, [])
         if msg.point_step not in steps:
@@ -104,7 +119,7 @@ def check_qos(out, topic, metadata):
 
 
 def check(path):
-    out = {"file": path, "errors": [], "topics": {}, "registered": [], "frames": {}, "tf_edges": {}, "point_steps": {}, "qos": {}}
+    out = {"file": path, "errors": [], "topics": {}, "registered": [], "frames": {}, "tf_edges": {}, "point_steps": {}, "qos": {}, "images": {}, "camera_info": {}}
     stores = {k: get_typestore(v) for k, v in STORES.items()}
     with open(path, "rb") as f:
         reader = make_reader(f, validate_crcs=True)

@@ -9,6 +9,7 @@
 //! appears is reported, and the node runs on the others.
 
 mod detect;
+pub mod event_image;
 pub mod foxglove;
 pub mod log;
 mod output;
@@ -666,6 +667,10 @@ impl<W: Write + Seek, E: EventSource, C: Controller> Run<'_, W, E, C> {
         if topic == config.events_topic && schema == schemas::EVENT_PACKET {
             let p = EventPacket::decode(data).map_err(|e| format!("EventPacket: {e}"))?;
             self.summary.times.decode += td.elapsed();
+            let tw = Instant::now();
+            self.out_writer
+                .observe_events(stamp_us(&p.header, msg.log_time), &p);
+            self.summary.times.write += tw.elapsed();
             let tf = Instant::now();
             let r = self.node.push(
                 Input::Events(stamp_us(&p.header, msg.log_time), &p),

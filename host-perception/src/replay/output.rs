@@ -1,15 +1,17 @@
 //! Turns each fusion cycle into the Foxglove output topics (listed in `docs/formats.md`).
 
+use super::event_image::{EventImager, IDENTITY, cluster_radius_px, pinhole};
 use super::foxglove::{
     COMMAND_SCHEMA, COMMAND_SCHEMA_NAME, CommandMsg, JsonTime, color, duration, pose, time, vec3,
 };
+use super::writer::frame;
 use super::writer::{FrameTree, Transform};
 use super::{McapLogWriter, ReplayConfig, Summary, WriteError};
 use crate::fusion::CycleOutput;
 use foxglove::schemas::{
-    ArrowPrimitive, CircleAnnotation, Color, CubePrimitive, FrameTransform, FrameTransforms,
-    ImageAnnotations, KeyValuePair, Point2, PoseInFrame, PosesInFrame, Quaternion, SceneEntity,
-    SceneUpdate, SpherePrimitive, TextAnnotation, TextPrimitive, Timestamp,
+    ArrowPrimitive, CameraCalibration, CircleAnnotation, Color, CubePrimitive, FrameTransform,
+    FrameTransforms, ImageAnnotations, KeyValuePair, Point2, PoseInFrame, PosesInFrame, Quaternion,
+    RawImage, SceneEntity, SceneUpdate, SpherePrimitive, TextAnnotation, TextPrimitive, Timestamp,
 };
 use std::io::{Seek, Write};
 use subtrack_core::frames::SensorRig;
@@ -34,6 +36,12 @@ pub const TOPIC_REFERENCE: &str = "/subtrack/reference";
 pub const TOPIC_PATH: &str = "/subtrack/predicted_path";
 /// Output topic: the commanded (v, ω).
 pub const TOPIC_CMD: &str = "/subtrack/cmd";
+/// Output topic: each cycle's event window as an image (`foxglove.RawImage`, `rgb8`,
+/// frame `camera`; see [`super::event_image`]).
+pub const TOPIC_EVENT_IMAGE: &str = "/subtrack/events/image";
+/// Output topic: the configured intrinsics (`foxglove.CameraCalibration`), beside each
+/// image.
+pub const TOPIC_CAMERA_CALIBRATION: &str = "/subtrack/events/camera_info";
 
 const GREEN: Color = color(0.1, 0.9, 0.2, 0.8);
 const GREY: Color = color(0.6, 0.6, 0.6, 0.5);
@@ -46,6 +54,8 @@ pub(crate) struct OutputWriter {
     rig: SensorRig,
     tree: FrameTree,
     statics_written: bool,
+    /// The events of recent packets, for the images.
+    imager: EventImager,
 }
 
 /// An empty scene entity in `frame_id`, replaced by the next one with the same `id`.
@@ -66,7 +76,13 @@ impl OutputWriter {
             rig: config.fusion.rig,
             tree: FrameTree::new(&config.world_frame, &config.robot_frame, config.fusion.rig),
             statics_written: false,
+            imager: EventImager::new(),
         }
+    }
+
+    /// Keeps the events of `packet` (stamped `t_us`) for the cycles' images.
+    pub(crate) fn observe_events(&mut self, t_us: u64, packet: &crate::ros::EventPacket<'_>) {
+        self.imager.push(t_us, packet);
     }
 
     pub(crate) fn write<W: Write + Seek>(
@@ -84,6 +100,7 @@ impl OutputWriter {
             Case::Hold => 3,
         }] += 1;
         self.transforms(w, c)?;
+        self.event_image(w, c)?;
         self.event_clusters(w, c)?;
         self.lidar_clusters(w, c)?;
         self.target(w, c)?;
@@ -152,7 +169,7 @@ impl OutputWriter {
                         x: f64::from(e.u),
                         y: f64::from(e.v),
                     }),
-                    diameter: (f64::from(e.pixels.max(1))).sqrt() * 1.5 + 6.0,
+                    diameter: 2.0 * cluster_radius_px(e),
                     thickness: 2.0,
                     fill_color: Some(CLEAR),
                     outline_color: Some(if paired(i) { GREEN } else { ORANGE }),
@@ -196,6 +213,48 @@ impl OutputWriter {
             });
         }
         scene(w, TOPIC_EVENT_RAYS, t_ns, rays)
+    }
+
+    /// The cycle's event window as an image, with the camera's calibration.
+    fn event_image<W: Write + Seek>(
+        &mut self,
+        w: &mut McapLogWriter<W>,
+        c: &CycleOutput,
+    ) -> Result<(), WriteError> {
+        let Some(win) = &c.window else {
+            return Ok(());
+        };
+        let (t_ns, ts) = (c.t_us * 1_000, time(c.t_us));
+        let Some(f) = self
+            .imager
+            .render(win.t_start_us, win.t_end_us, &win.centroids)
+        else {
+            return Ok(());
+        };
+        let image = RawImage {
+            timestamp: Some(ts),
+            frame_id: frame::CAMERA.to_owned(),
+            width: f.width,
+            height: f.height,
+            encoding: "rgb8".to_owned(),
+            step: f.width * 3,
+            data: foxglove::bytes::Bytes::copy_from_slice(f.rgb),
+        };
+        w.write_foxglove(TOPIC_EVENT_IMAGE, t_ns, &image)?;
+        let k = &self.rig.intrinsics;
+        let (km, p) = pinhole(k);
+        let calibration = CameraCalibration {
+            timestamp: Some(ts),
+            frame_id: frame::CAMERA.to_owned(),
+            width: u32::from(k.width),
+            height: u32::from(k.height),
+            distortion_model: "plumb_bob".to_owned(),
+            d: vec![0.0; 5],
+            k: km.to_vec(),
+            r: IDENTITY.to_vec(),
+            p: p.to_vec(),
+        };
+        w.write_foxglove(TOPIC_CAMERA_CALIBRATION, t_ns, &calibration)
     }
 
     /// LiDAR clusters: boxes in the world frame, green when paired.

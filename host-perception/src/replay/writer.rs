@@ -38,8 +38,17 @@ pub enum WriteError {
     UnknownSchema(String),
 }
 
-/// The zstd level of every log (chosen by measurement: `docs/benchmarks.md`).
+/// The zstd level of a log by default (replay's results, `run`'s recording, `sensors
+/// listen`): the cheapest level within 3 % of the best (`docs/benchmarks.md`).
 pub const ZSTD_LEVEL: u32 = 3;
+
+/// The zstd level of the demo's and the simulator's `run.mcap` (written faster than
+/// real time, off the robot): the lowest that keeps the demo, event images included,
+/// under 100 MB a minute (98.0 MB/min; level 3 gives 100.2; `docs/benchmarks.md`).
+pub const SIM_ZSTD_LEVEL: u32 = 5;
+
+/// Uncompressed bytes after which a chunk is closed.
+pub const CHUNK_SIZE: u64 = 1024 * 1024;
 
 struct Chan {
     id: u16,
@@ -57,6 +66,8 @@ pub struct McapLogWriter<W: Write + Seek> {
     /// Whether this is a ROS 2 bag (`ros2` profile): its channels then carry the
     /// `offered_qos_profiles` that rosbag2's player offers on playback.
     ros2: bool,
+    /// Renders each cycle's event window when on ([`Self::with_event_images`]).
+    events: Option<Box<super::event_image::EventImager>>,
 }
 
 impl<W: Write + Seek> McapLogWriter<W> {
@@ -72,7 +83,8 @@ impl<W: Write + Seek> McapLogWriter<W> {
             .library(concat!("subtrack-perception/", env!("CARGO_PKG_VERSION")))
             .compression(Some(mcap::Compression::Zstd))
             .compression_level(level)
-            .compression_threads(0);
+            .compression_threads(0)
+            .chunk_size(Some(CHUNK_SIZE));
         Ok(Self {
             out: opts.create(w).map_err(|source| WriteError::Mcap {
                 topic: None,
@@ -82,6 +94,7 @@ impl<W: Write + Seek> McapLogWriter<W> {
             buf: Vec::new(),
             points: PointRecord::Full,
             ros2: profile == "ros2",
+            events: None,
         })
     }
 
@@ -90,6 +103,41 @@ impl<W: Write + Seek> McapLogWriter<W> {
     pub fn with_points(mut self, points: PointRecord) -> Self {
         self.points = points;
         self
+    }
+
+    /// Also decodes every `event_camera_msgs/msg/EventPacket` written from now on, so
+    /// that [`write_ros_results`] adds each cycle's event image and the camera's
+    /// calibration ([`ros_topic::EVENT_IMAGE`], [`ros_topic::CAMERA_INFO`]).
+    pub fn with_event_images(mut self) -> Self {
+        self.events = Some(Box::default());
+        self
+    }
+
+    /// Writes the image of `window`'s events (its blinking clusters highlighted) and the
+    /// calibration of `intrinsics`, stamped `stamp_ns`, in the `camera` frame; nothing
+    /// when event images are off or no packet has been decoded yet.
+    pub fn write_event_image(
+        &mut self,
+        intrinsics: &subtrack_core::frames::Intrinsics,
+        window: &crate::fusion::EventWindow,
+        stamp_ns: u64,
+        t_ns: u64,
+    ) -> Result<(), WriteError> {
+        let Some(im) = self.events.as_mut() else {
+            return Ok(());
+        };
+        let Some(frame) = im.render(window.t_start_us, window.t_end_us, &window.centroids) else {
+            return Ok(());
+        };
+        let image = frame.ros(stamp_ns, frame::CAMERA).encode();
+        self.write_cdr(ros_topic::EVENT_IMAGE, schemas::IMAGE, t_ns, &image)?;
+        let info = super::event_image::camera_info(intrinsics, stamp_ns, frame::CAMERA);
+        self.write_cdr(
+            ros_topic::CAMERA_INFO,
+            schemas::CAMERA_INFO,
+            t_ns,
+            &info.encode(),
+        )
     }
 
     fn channel(
@@ -164,6 +212,17 @@ impl<W: Write + Seek> McapLogWriter<W> {
     ) -> Result<(), WriteError> {
         let def = schemas::definition(schema)
             .ok_or_else(|| WriteError::UnknownSchema(schema.to_owned()))?;
+        if schema == schemas::EVENT_PACKET
+            && let Some(im) = self.events.as_mut()
+        {
+            match EventPacket::decode(cdr) {
+                Ok(p) => {
+                    let s = p.header.stamp.as_micros();
+                    im.push(if s == 0 { t_ns / 1_000 } else { s }, &p);
+                }
+                Err(_) => im.undecoded += 1,
+            }
+        }
         let compacted;
         let cdr = match (schema, self.points) {
             (schemas::POINT_CLOUD2, PointRecord::None) => return Ok(()),
@@ -178,7 +237,30 @@ impl<W: Write + Seek> McapLogWriter<W> {
         let c = self.channel(topic, schema, "ros2msg", def.as_bytes(), "cdr")?;
         let (id, seq) = (c.id, c.seq);
         c.seq = c.seq.wrapping_add(1);
+        if schema == schemas::IMAGE {
+            return self.put_alone(topic, id, seq, t_ns, cdr);
+        }
         self.put(topic, id, seq, t_ns, cdr)
+    }
+
+    /// Writes a message in a chunk of its own (the chunks before and after it closed).
+    /// Images are written so: a mostly-zero image compressed in a chunk with point
+    /// clouds and event packets costs a third more than alone (docs/benchmarks.md).
+    fn put_alone(
+        &mut self,
+        topic: &str,
+        id: u16,
+        seq: u32,
+        t_ns: u64,
+        data: &[u8],
+    ) -> Result<(), WriteError> {
+        let err = |source| WriteError::Mcap {
+            topic: Some(topic.to_owned()),
+            source,
+        };
+        self.out.flush().map_err(err)?;
+        self.put(topic, id, seq, t_ns, data)?;
+        self.out.flush().map_err(err)
     }
 
     /// Copies a message of any schema as it is (for passing inputs through).
@@ -454,12 +536,20 @@ mod tests {
     use crate::replay::tf::rotate;
 
     #[test]
-    fn quantized_coordinates_stay_within_their_step() {
-        for v in [0.0f32, 1e-3, 0.5, -3.217_654, 12.345_678, -49.999, 75.0] {
+    fn quantized_coordinates_stay_within_the_sensors_millimetre() {
+        for v in [
+            0.0f32, 1e-3, 0.5, -3.217_654, 12.345_678, -49.999, 75.0, 120.3,
+        ] {
             let q = quantize(v);
-            let step = 2f32.powi(-(23 - COMPACT_DROPPED_BITS as i32)) * v.abs().max(1e-30);
-            assert!((q - v).abs() <= step, "{v} -> {q}");
-            assert_eq!(q.to_bits() & ((1 << COMPACT_DROPPED_BITS) - 1), 0, "{v}");
+            // Within 1 mm, the OS0's range resolution.
+            assert!((q - v).abs() < 1e-3, "{v} -> {q}");
+            // On the grid: q * 512 is a whole number, exactly.
+            let k = q * 512.0;
+            assert_eq!(k, k.round(), "{v}");
+            // Below 64 m at least 9 low mantissa bits are zero (32–64 m: ulp 2^-18).
+            if v.abs() < 64.0 {
+                assert_eq!(q.to_bits() & 0x1ff, 0, "{v}");
+            }
         }
         assert!(quantize(f32::NAN).is_nan());
     }
@@ -570,6 +660,14 @@ pub mod ros_topic {
     pub const CMD_VEL: &str = "/subtrack/cmd_vel";
     /// `visualization_msgs/msg/MarkerArray`: LiDAR clusters, target, event rays.
     pub const MARKERS: &str = "/subtrack/markers";
+    /// `sensor_msgs/msg/Image` (`rgb8`, frame `camera`): each cycle's event window
+    /// (when event images are on).
+    pub const EVENT_IMAGE: &str = "/subtrack/events/image";
+    /// `sensor_msgs/msg/CameraInfo`: the configured intrinsics, beside each image.
+    pub const CAMERA_INFO: &str = "/subtrack/events/camera_info";
+    /// `std_msgs/msg/Float64`: the planar distance from the robot (`base_link`) to the
+    /// fused target, metres (when located).
+    pub const DISTANCE: &str = "/subtrack/target_distance";
 }
 
 /// Writes one fusion cycle's results as standard ROS 2 messages in `world` (see
@@ -597,6 +695,10 @@ pub fn write_ros_results<W: Write + Seek>(
             ..Pose::default()
         };
         w.write_pose_stamped(ros_topic::TARGET, t_ns, &stamped(p))?;
+        let d = crate::ros::Float64 {
+            data: f64::from((t.world.x - c.pose.x).hypot(t.world.y - c.pose.y)),
+        };
+        w.write_cdr(ros_topic::DISTANCE, schemas::FLOAT64, t_ns, &d.encode())?;
     }
     let g = c.reference.goal;
     let goal = Pose::planar(f64::from(g.x), f64::from(g.y), f64::from(g.yaw));
@@ -693,7 +795,11 @@ pub fn write_ros_results<W: Write + Seek>(
         ));
     }
     let m = MarkerArray { markers };
-    w.write_cdr(ros_topic::MARKERS, schemas::MARKER_ARRAY, t_ns, &m.encode())
+    w.write_cdr(ros_topic::MARKERS, schemas::MARKER_ARRAY, t_ns, &m.encode())?;
+    match &c.window {
+        Some(win) => w.write_event_image(&rig.intrinsics, win, c.t_us * 1_000, t_ns),
+        None => Ok(()),
+    }
 }
 
 /// Which point-cloud data a log keeps (`--record-points`).
@@ -725,20 +831,21 @@ impl PointRecord {
     }
 }
 
-/// Mantissa bits a compact cloud drops from each coordinate: 8 of float32's 23, a
-/// relative step of 2^-15 (under 1 mm within 32 m, 1.5 mm at the OS0's 50 m), below
-/// the sensor's 1 mm range resolution and far below its ±1.5–5 cm precision. The
-/// dropped byte is then zero and compresses away (docs/benchmarks.md).
-pub const COMPACT_DROPPED_BITS: u32 = 8;
+/// The grid a compact cloud's coordinates are rounded to: 2^-9 m (1.95 mm), so every
+/// coordinate is off by at most 0.98 mm at any range: under the OS0's 1 mm range
+/// resolution (it reports whole millimetres) and far below its ±1.5–5 cm precision.
+/// A float32 on this grid has its low mantissa bits zero (11 of 23 at 8–16 m, 14 at
+/// 1–2 m), which zstd then stores in almost nothing (docs/benchmarks.md: 7 % smaller
+/// than a 2^-10 m grid, 30 % smaller than rounding to 15 mantissa bits).
+pub const COMPACT_GRID_M: f32 = 1.0 / 512.0;
 
-/// `v` rounded to the nearest float32 with [`COMPACT_DROPPED_BITS`] zero low bits.
+/// `v` rounded to the nearest multiple of [`COMPACT_GRID_M`] (exact in float32 within
+/// ±8 km; non-finite values unchanged).
 pub fn quantize(v: f32) -> f32 {
     if !v.is_finite() {
         return v;
     }
-    let half = 1u32 << (COMPACT_DROPPED_BITS - 1);
-    let mask = !((1u32 << COMPACT_DROPPED_BITS) - 1);
-    f32::from_bits(v.to_bits().wrapping_add(half) & mask)
+    (v / COMPACT_GRID_M).round() * COMPACT_GRID_M
 }
 
 /// Bytes per point of a compact cloud.

@@ -595,6 +595,101 @@ impl Twist {
     }
 }
 
+/// `std_msgs/msg/Float64`: one number (the following distance, so Foxglove plots it).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Float64 {
+    /// The value.
+    pub data: f64,
+}
+
+impl Float64 {
+    /// Encodes as a little-endian CDR message.
+    pub fn encode(&self) -> Vec<u8> {
+        let mut w = CdrWriter::new();
+        w.f64(self.data);
+        w.finish()
+    }
+}
+
+/// `sensor_msgs/msg/Image`: an uncompressed image (the accumulated event frames).
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct Image<'a> {
+    /// Stamp and the camera's optical frame.
+    pub header: Header,
+    /// Rows.
+    pub height: u32,
+    /// Columns.
+    pub width: u32,
+    /// Pixel encoding (`rgb8`, `mono8`, … as sensor_msgs/image_encodings names them).
+    pub encoding: String,
+    /// Whether multi-byte pixels are big-endian.
+    pub is_bigendian: bool,
+    /// Bytes per row.
+    pub step: u32,
+    /// The pixels, row by row.
+    pub data: Cow<'a, [u8]>,
+}
+
+impl Image<'_> {
+    /// Encodes as a little-endian CDR message.
+    pub fn encode(&self) -> Vec<u8> {
+        let mut w = CdrWriter::new();
+        w.reserve(self.data.len() + 64);
+        self.header.write(&mut w);
+        w.u32(self.height);
+        w.u32(self.width);
+        w.string(&self.encoding);
+        w.u8(u8::from(self.is_bigendian));
+        w.u32(self.step);
+        w.bytes(&self.data);
+        w.finish()
+    }
+}
+
+/// `sensor_msgs/msg/CameraInfo`: a camera's calibration (for a pinhole camera without
+/// distortion: `plumb_bob` with zero coefficients, `K` and `P` from the intrinsics).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct CameraInfo {
+    /// Stamp and the camera's optical frame.
+    pub header: Header,
+    /// Rows of the calibrated image.
+    pub height: u32,
+    /// Columns of the calibrated image.
+    pub width: u32,
+    /// Distortion model name.
+    pub distortion_model: String,
+    /// Distortion coefficients.
+    pub d: Vec<f64>,
+    /// Intrinsic matrix, row-major.
+    pub k: [f64; 9],
+    /// Rectification rotation, row-major.
+    pub r: [f64; 9],
+    /// Projection matrix, row-major 3×4.
+    pub p: [f64; 12],
+}
+
+impl CameraInfo {
+    /// Encodes as a little-endian CDR message (no binning, the whole image as ROI).
+    pub fn encode(&self) -> Vec<u8> {
+        let mut w = CdrWriter::new();
+        self.header.write(&mut w);
+        w.u32(self.height);
+        w.u32(self.width);
+        w.string(&self.distortion_model);
+        w.sequence_len(self.d.len());
+        w.f64_array(&self.d);
+        w.f64_array(&self.k);
+        w.f64_array(&self.r);
+        w.f64_array(&self.p);
+        // binning_x, binning_y, roi (x_offset, y_offset, height, width, do_rectify).
+        for v in [0, 0, 0, 0, 0, 0] {
+            w.u32(v);
+        }
+        w.bool(false);
+        w.finish()
+    }
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {

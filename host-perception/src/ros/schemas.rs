@@ -45,6 +45,12 @@ pub const STRING: &str = "std_msgs/msg/String";
 pub const TWIST: &str = "geometry_msgs/msg/Twist";
 /// `geometry_msgs/msg/TwistStamped`: a stamped command (the flight recorder's outputs).
 pub const TWIST_STAMPED: &str = "geometry_msgs/msg/TwistStamped";
+/// `std_msgs/msg/Float64`: the following distance.
+pub const FLOAT64: &str = "std_msgs/msg/Float64";
+/// `sensor_msgs/msg/Image`: the accumulated event frames.
+pub const IMAGE: &str = "sensor_msgs/msg/Image";
+/// `sensor_msgs/msg/CameraInfo`: the event camera's calibration, beside its frames.
+pub const CAMERA_INFO: &str = "sensor_msgs/msg/CameraInfo";
 
 const VECTOR3: &str = dep!("geometry_msgs/Vector3", "float64 x\nfloat64 y\nfloat64 z\n");
 const QUATERNION: &str = dep!(
@@ -145,6 +151,7 @@ pub fn definition(schema: &str) -> Option<String> {
         ]
         .concat(),
         STRING => "string data\n".to_owned(),
+        FLOAT64 => "float64 data\n".to_owned(),
         MARKER_ARRAY => [
             "visualization_msgs/Marker[] markers\n",
             dep!(
@@ -205,9 +212,28 @@ pub fn definition(schema: &str) -> Option<String> {
             VECTOR3,
         ]
         .concat(),
+        IMAGE => [
+            "std_msgs/Header header\nuint32 height\nuint32 width\nstring encoding\n",
+            "uint8 is_bigendian\nuint32 step\nuint8[] data\n",
+            HEADER,
+            TIME,
+        ]
+        .concat(),
+        CAMERA_INFO => [
+            "std_msgs/Header header\nuint32 height\nuint32 width\nstring distortion_model\n",
+            "float64[] d\nfloat64[9] k\nfloat64[9] r\nfloat64[12] p\n",
+            "uint32 binning_x\nuint32 binning_y\nsensor_msgs/RegionOfInterest roi\n",
+            HEADER,
+            TIME,
+            dep!(
+                "sensor_msgs/RegionOfInterest",
+                "uint32 x_offset\nuint32 y_offset\nuint32 height\nuint32 width\nbool do_rectify\n"
+            ),
+        ]
+        .concat(),
         _ => return None,
     };
-    debug_assert!(schema == STRING || text.contains(SEP));
+    debug_assert!(schema == STRING || schema == FLOAT64 || text.contains(SEP));
     Some(text)
 }
 
