@@ -334,15 +334,8 @@ impl Tracker {
         let Some((e, dt)) = self.lost_unranged(t_us) else {
             return true;
         };
-        let a = e.last_ranged;
-        let ab = e.velocity.scale(dt);
-        let len2 = ab.dot(ab);
-        let s = if len2 > 1e-9 {
-            ((p - a).dot(ab) / len2).clamp(0.0, 1.0)
-        } else {
-            0.0
-        };
-        p.distance(a + ab.scale(s)) <= REACQUIRE_M + REACQUIRE_RATE * dt
+        distance_to_segment(p, e.last_ranged, e.velocity.scale(dt))
+            <= REACQUIRE_M + REACQUIRE_RATE * dt
     }
 
     /// One cycle at time `t_us`, with the robot's pose and this window's centroids (at
@@ -416,7 +409,7 @@ impl Tracker {
         let candidates = groups(&paired, lidar, &lidar_world, radius, true);
         let tracking = self.track.position();
         let mut chosen = match tracking {
-            Some(_) => self.select(&candidates, t_us),
+            Some(_) => self.select(&candidates, t_us, false),
             None => {
                 // Re-acquiring: never a reflector remembered as a distractor.
                 let mut fresh: Vec<Chosen, CAPACITY> = Vec::new();
@@ -438,17 +431,21 @@ impl Tracker {
                 }
             }
         }
-        if chosen.is_none() && tracking.is_some() && !lidar.is_empty() {
-            // The person may be the one the camera missed, while a sign was paired.
-            let mut lone: Vec<usize, CAPACITY> = Vec::new();
+        {
+            // The unpaired LiDAR clusters, grouped like the pairs (scoped: the firmware's
+            // stack is tight).
+            let mut lone_idx: Vec<usize, CAPACITY> = Vec::new();
             for j in (0..lidar.len()).filter(|&j| pairing.event_for(j).is_none()) {
-                let _ = lone.push(j);
+                let _ = lone_idx.push(j);
             }
-            chosen = self
-                .select(&groups(&lone, lidar, &lidar_world, radius, false), t_us)
-                .filter(|c| {
-                    tracking.is_some_and(|p| c.world.xy().distance(p.xy()) <= LIDAR_ONLY_GATE)
-                });
+            let lone = groups(&lone_idx, lidar, &lidar_world, radius, false);
+            if let (None, Some(p)) = (&chosen, tracking) {
+                // The person may be the one the camera missed, while a sign was paired.
+                chosen = self.lidar_only(&lone, p.xy(), t_us);
+            }
+            if let (Some(person), Some(_)) = (&chosen, self.track.estimate()) {
+                self.remember_lone(person.world.xy(), &lone, t_us);
+            }
         }
         let mut observation = Observation::None;
         let mut camera_event = None;
@@ -518,13 +515,49 @@ impl Tracker {
         })
     }
 
+    /// The LiDAR cluster the camera did not confirm that is taken for the person
+    /// (`LidarOnly`), from the unpaired groups `lone`, for the track predicted at
+    /// `predicted`: the one its gate accepts within [`LIDAR_ONLY_GATE`] of the
+    /// prediction, never a reflector remembered as not being the person (a lone
+    /// cluster is weaker evidence than a fused pair: a board the person walks behind
+    /// is 0.9 m from them when its cluster is the only one left).
+    fn lidar_only(
+        &self,
+        lone: &Vec<Chosen, CAPACITY>,
+        predicted: Point2,
+        t_us: TimeUs,
+    ) -> Option<Chosen> {
+        self.select(lone, t_us, true)
+            .filter(|c| c.world.xy().distance(predicted) <= LIDAR_ONLY_GATE)
+    }
+
+    /// While the person at `person` is tracked, every unpaired reflective cluster
+    /// `lone` that the grouping keeps apart from them, farther than
+    /// [`DISTRACTOR_RADIUS`] (and the person radius), is something else (a board, a
+    /// sign the camera does not see blink): remembered as a distractor, so that a lone
+    /// cluster there is never taken for the person when they are hidden.
+    fn remember_lone(&mut self, person: Point2, lone: &Vec<Chosen, CAPACITY>, t_us: TimeUs) {
+        let apart = DISTRACTOR_RADIUS.max(self.params.person_radius);
+        for c in lone {
+            if c.world.xy().distance(person) > apart {
+                self.remember_distractor(c.world.xy(), t_us);
+            }
+        }
+    }
+
     /// The candidate the track's gate accepts, nearest its prediction.
     ///
     /// While the track coasts (no detection for 0.3 s) its gate widens with the
     /// prediction's uncertainty; then a reflector remembered as a distractor is never
     /// taken (the person is not a sign), nor one beyond a walker's reach of the
-    /// prediction ([`COAST_GATE_M`]).
-    fn select(&self, candidates: &Vec<Chosen, CAPACITY>, t_us: TimeUs) -> Option<Chosen> {
+    /// prediction ([`COAST_GATE_M`]). With `lone` (LiDAR-only candidates) a remembered
+    /// distractor is never taken, coasting or not.
+    fn select(
+        &self,
+        candidates: &Vec<Chosen, CAPACITY>,
+        t_us: TimeUs,
+        lone: bool,
+    ) -> Option<Chosen> {
         let coast_us = self.track.since_last_hit_us().unwrap_or(0);
         let coasting = coast_us > COASTING_US;
         let reach = COAST_GATE_M + COAST_GATE_RATE * coast_us as f32 * 1e-6;
@@ -533,7 +566,8 @@ impl Tracker {
         let mut worlds: Vec<Point3, CAPACITY> = Vec::new();
         for c in candidates {
             let out_of_reach = predicted.is_some_and(|p| c.world.xy().distance(p) > reach);
-            if coasting && (out_of_reach || self.near_distractor(c.world.xy(), t_us)) {
+            let distractor = self.near_distractor(c.world.xy(), t_us);
+            if (coasting && (out_of_reach || distractor)) || (lone && distractor) {
                 continue;
             }
             let _ = worlds.push(c.world);
@@ -636,6 +670,17 @@ fn nearest_forward_axis(candidates: &Vec<Chosen, CAPACITY>, rig: &SensorRig) -> 
         }
     }
     best.and_then(|(k, _)| candidates.get(k).cloned())
+}
+
+/// Distance from `p` to the segment from `a` to `a + ab`, metres.
+fn distance_to_segment(p: Point2, a: Point2, ab: Point2) -> f32 {
+    let len2 = ab.dot(ab);
+    let s = if len2 > 1e-9 {
+        ((p - a).dot(ab) / len2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    p.distance(a + ab.scale(s))
 }
 
 fn bearing_gap(a: f32, b: f32) -> f32 {
@@ -907,6 +952,39 @@ mod tests {
             out.solution.command
         );
         assert!(admissible(&out.solution.command, &p.nmpc));
+    }
+
+    /// The sign-occlusion scenario's false target (t = 16.3 s, seed 1): the person
+    /// walks behind a board 0.87 m to the side of their path, which the LiDAR returns
+    /// but the camera does not see blink; when the person's own cluster vanishes, the
+    /// board's lone cluster, inside the 1 m LiDAR-only gate, must not become the track.
+    #[test]
+    fn a_board_seen_beside_the_person_is_not_taken_for_them_when_they_hide() {
+        let p = params();
+        let mut f = Follower::<H>::new(p).unwrap();
+        let pose = Pose2::new(0.0, 0.0, 0.0);
+        let board = Point3::new(4.4, -0.87, 1.2);
+        let (_, bl) = see(&p, &pose, board);
+        let mut t = 0;
+        for k in 0..10u64 {
+            let person = Point3::new(3.5 + 0.075 * k as f32, 0.0, 1.2);
+            let (pe, pl) = see(&p, &pose, person);
+            let out = f.step(t, &pose, &[pe], &[pl, bl]);
+            assert_eq!(out.decision.chosen.map(|c| c.clusters[0]), Some(0));
+            t += 100_000;
+        }
+        // The person is hidden: only the board's cluster is left, 0.9 m from the track.
+        for _ in 0..10 {
+            let out = f.step(t, &pose, &[], &[bl]);
+            let est = out.decision.track.map(|e| e.position);
+            assert!(
+                out.decision.chosen.is_none(),
+                "the board was taken: {:?}",
+                out.decision.chosen
+            );
+            assert!(est.is_none_or(|e| e.distance(board.xy()) > 0.5), "{est:?}");
+            t += 100_000;
+        }
     }
 
     #[test]

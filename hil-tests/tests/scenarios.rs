@@ -80,7 +80,7 @@ scenario_test!(demo, "demo");
 known_failure!(
     route_b_a,
     "route-b-a",
-    "known failure since this session's issue 16/19 changes (cause not found): the standoff is kept (closest 2.29 m) but recall 0.38 < 0.80, 1,761 false-target cycles from 222.8 s, 164 of 286 m driven; neither the raw-cloud guard, the camera-only turn in place nor the elevation gate changes it"
+    "known failure, a knife edge (hil-tests/README.md): recall 0.38 < 0.80, 1,761 false-target cycles from 222.8 s, 164 of 286 m driven, closest 2.29 m. Bisected to d543fca's harness change (the rate limits start from the measured twist, odometry noise of ~0.01 m/s, while the autopilot holds the robot before OFFBOARD): with zero there it passes (recall 0.96, 0 false). The perturbation loses the person at 7 s; with no track a vest the LiDAR alone still sees is not re-acquired, the robot holds, falls 9 m behind, and at 222.8 s re-acquires a fused sign within the 1 m + 1 m/s re-acquisition reach"
 );
 scenario_test!(route_a_c, "route-a-c");
 scenario_test!(route_c_a_b, "route-c-a-b");
@@ -94,7 +94,7 @@ scenario_test!(glare, "glare");
 known_failure!(
     sign_occlusion,
     "sign-occlusion",
-    "known failure since this session's issue 16/19 changes (cause not found): recall 0.29, 414 false-target cycles, the same with the raw-cloud guard off"
+    "known failure (hil-tests/README.md): recall 0.30 < 0.70, 3 false-target cycles, 11.6 of 41.5 m driven. Causes: b16aab2's fragment joining changes the approach so that the track went to the board's LiDAR-only cluster 0.87 m from the hidden person (498 false-target cycles; fixed by remembering unpaired reflectors seen apart from the person), and the raw-cloud guard (0aa5cd3) then holds the robot 1.3 m short of the board, which lies 0.3 m beside its path: nothing steers around it"
 );
 scenario_test!(second_lidar, "second-lidar");
 scenario_test!(mavlink_loss, "mavlink-loss");
