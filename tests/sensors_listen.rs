@@ -38,6 +38,30 @@ fn replay_counts(text: &str) -> BTreeMap<String, usize> {
         .collect()
 }
 
+/// Readers nobody here wrote accept both files: the recording is a ROS 2 bag by
+/// rosbag2's reader preconditions, every message decoded and re-serialised byte for byte
+/// by rosbags' Humble and Jazzy stores (`tests-py/ros/bag_check.py`), and replay's output
+/// validates against the official Foxglove schemas (`tests-py/foxglove/validate.mjs`).
+fn assert_peers_accept(bag: &Path, foxglove_file: &Path) {
+    let o = Command::new(python())
+        .arg(workspace_root().join("tests-py/ros/bag_check.py"))
+        .arg(bag)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "bag_check.py: {text}{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(text.trim()).unwrap();
+    assert_eq!(v["bag"], true, "{v}");
+    assert!(v["errors"].as_array().unwrap().is_empty(), "{v}");
+    let o = Command::new("node")
+        .arg(subtrack_testkit::foxglove_validator())
+        .arg(foxglove_file)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "validate.mjs: {text}{}", stderr(&o));
+}
+
 fn peer(args: &[&str]) -> std::process::Child {
     Command::new(python())
         .arg(workspace_root().join("tests-py/dds/ros2_peer.py"))
@@ -94,6 +118,7 @@ fn listen_records_what_cyclone_publishes_and_replay_reads_it() {
         assert_eq!(counts.get(topic), Some(&COUNT), "{topic}: {err}");
     }
     assert!(out.is_file());
+    assert_peers_accept(&rec, &out);
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

@@ -5,7 +5,9 @@ For each file: is it a ROS 2 bag (profile `ros2`)? If so, rosbag2's reader
 preconditions: every channel's offered_qos_profiles parses as rosbag2 parses it, one serialization format for every topic (`cdr`: rosbag2 refuses "Topics
 with different rwm serialization format"), every channel with a schema, schema encoding
 `ros2msg`, a `pkg/msg/Type` name. Then every message is decoded with rosbags' Humble and
-Jazzy type stores and serialised again, and must give the same bytes. Types neither store
+Jazzy type stores and serialised again, and must give the same bytes (a payload recorded
+off DDS may carry the RTPS padding to 4 bytes after them, up to 3 zeros: counted as
+`dds_padded`). Types neither store
 has (event_camera_msgs) are registered from the bag's own definition and reported.
 
 Usage: bag_check.py FILE.mcap...  prints one JSON object per file; exit 1 when a bag
@@ -167,7 +169,19 @@ def check(path):
                     if len(out["errors"]) < 20:
                         out["errors"].append(err)
                     continue
-                if bytes(again) != bytes(message.data) and len(out["errors"]) < 20:
+                again, data = bytes(again), bytes(message.data)
+                # A payload recorded off DDS (`sensors listen`, `run`) keeps the RTPS
+                # serialized payload's padding to a multiple of 4 bytes: up to 3 zero
+                # bytes after the message, which a re-serialisation does not write.
+                padded = (
+                    len(data) % 4 == 0
+                    and 0 < len(data) - len(again) <= 3
+                    and data.startswith(again)
+                    and not any(data[len(again):])
+                )
+                if padded:
+                    out["dds_padded"] = out.get("dds_padded", 0) + 1
+                elif again != data and len(out["errors"]) < 20:
                     out["errors"].append(
                         f"{channel.topic} #{message.sequence} ({schema.name}, {name}): "
                         "re-serialised bytes differ"
