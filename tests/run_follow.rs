@@ -409,6 +409,8 @@ fn run_follows_stops_safely_records_and_replays_bit_for_bit() {
     for (i, (a, b)) in live.iter().zip(&replayed).enumerate() {
         assert_eq!(a, b, "command {i}: live (t, v, ω bits) vs replay");
     }
+    // The recording is a bag ROS 2 tools take, its replay a file Foxglove takes.
+    run_util::assert_peers_accept(&file_a, &out);
 
     // kill -9: the recording's completed chunks are recovered and replayed.
     let part = only_file(&rec_b, ".mcap.part");

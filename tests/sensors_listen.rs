@@ -9,6 +9,10 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use subtrack_testkit::{netns, python, workspace_root};
 
+#[path = "run_util/mod.rs"]
+mod run_util;
+use run_util::assert_peers_accept;
+
 const BIN: &str = env!("CARGO_BIN_EXE_subtrack");
 const COUNT: usize = 20;
 
@@ -36,30 +40,6 @@ fn replay_counts(text: &str) -> BTreeMap<String, usize> {
         })
         .filter(|(t, _): &(String, usize)| t.starts_with('/'))
         .collect()
-}
-
-/// Readers nobody here wrote accept both files: the recording is a ROS 2 bag by
-/// rosbag2's reader preconditions, every message decoded and re-serialised byte for byte
-/// by rosbags' Humble and Jazzy stores (`tests-py/ros/bag_check.py`), and replay's output
-/// validates against the official Foxglove schemas (`tests-py/foxglove/validate.mjs`).
-fn assert_peers_accept(bag: &Path, foxglove_file: &Path) {
-    let o = Command::new(python())
-        .arg(workspace_root().join("tests-py/ros/bag_check.py"))
-        .arg(bag)
-        .output()
-        .unwrap();
-    let text = String::from_utf8_lossy(&o.stdout);
-    assert!(o.status.success(), "bag_check.py: {text}{}", stderr(&o));
-    let v: serde_json::Value = serde_json::from_str(text.trim()).unwrap();
-    assert_eq!(v["bag"], true, "{v}");
-    assert!(v["errors"].as_array().unwrap().is_empty(), "{v}");
-    let o = Command::new("node")
-        .arg(subtrack_testkit::foxglove_validator())
-        .arg(foxglove_file)
-        .output()
-        .unwrap();
-    let text = String::from_utf8_lossy(&o.stdout);
-    assert!(o.status.success(), "validate.mjs: {text}{}", stderr(&o));
 }
 
 fn peer(args: &[&str]) -> std::process::Child {

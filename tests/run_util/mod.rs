@@ -1,5 +1,6 @@
 //! Helpers shared by the `subtrack run` end-to-end tests: the commands a recording
-//! holds, replay's commands, messages per topic.
+//! holds, replay's commands, messages per topic, and the independent readers' check of a
+//! recording and its replay.
 #![allow(clippy::unwrap_used, dead_code)]
 
 use std::path::{Path, PathBuf};
@@ -79,4 +80,36 @@ pub fn only_file(dir: &Path, suffix: &str) -> PathBuf {
         dir.display()
     );
     files[0].clone()
+}
+
+/// Readers nobody here wrote accept both files: the recording is a ROS 2 bag by
+/// rosbag2's reader preconditions, every message decoded and re-serialised byte for byte
+/// by rosbags' Humble and Jazzy stores (`tests-py/ros/bag_check.py`), and replay's output
+/// validates against the official Foxglove schemas (`tests-py/foxglove/validate.mjs`).
+pub fn assert_peers_accept(bag: &Path, foxglove_file: &Path) {
+    let o = std::process::Command::new(subtrack_testkit::python())
+        .arg(subtrack_testkit::workspace_root().join("tests-py/ros/bag_check.py"))
+        .arg(bag)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "bag_check.py: {text}{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_str(text.trim()).unwrap();
+    assert_eq!(v["bag"], true, "{v}");
+    assert!(v["errors"].as_array().unwrap().is_empty(), "{v}");
+    let o = std::process::Command::new("node")
+        .arg(subtrack_testkit::foxglove_validator())
+        .arg(foxglove_file)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "validate.mjs: {text}{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
 }
