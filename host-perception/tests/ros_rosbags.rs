@@ -346,3 +346,67 @@ fn replay_runs_on_a_bag_written_by_rosbags() {
     }
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// `ReplayConfig::bag`: replay's results as a ROS 2 bag, which rosbag2's reader
+/// preconditions and rosbags' Humble and Jazzy stores accept (`tests-py/ros/bag_check.py`):
+/// the tree, the follower's results and the event images, every message decoded.
+#[test]
+fn replay_results_as_a_ros2_bag_are_valid_for_rosbags() {
+    let d = scratch("results-bag");
+    let input = workspace().join("host-perception/tests/fixtures/person_walk.mcap");
+    let (output, bag) = (d.join("out.mcap"), d.join("results.mcap"));
+    let cfg = ReplayConfig {
+        progress: false,
+        bag: Some(bag.clone()),
+        ..Default::default()
+    };
+    let s = replay_file_with(
+        &input,
+        &output,
+        &cfg,
+        PacketDetector::default(),
+        Pursuit::default(),
+    )
+    .unwrap();
+    assert!(s.is_clean(), "{s}");
+    let o = Command::new(python())
+        .arg(workspace().join("tests-py/ros/bag_check.py"))
+        .arg(&bag)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{text}{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let b: Value = serde_json::from_str(text.trim()).unwrap();
+    assert_eq!(b["bag"], true, "{b}");
+    assert_eq!(b["serialization_formats"], json!(["cdr"]), "{b}");
+    let cycles = s.cycles;
+    for (t, ty) in [
+        ("/tf", "tf2_msgs/msg/TFMessage"),
+        ("/subtrack/reference", "geometry_msgs/msg/PoseStamped"),
+        ("/subtrack/predicted_path", "nav_msgs/msg/Path"),
+        ("/subtrack/cmd_vel", "geometry_msgs/msg/Twist"),
+        ("/subtrack/markers", "visualization_msgs/msg/MarkerArray"),
+    ] {
+        assert_eq!(b["topics"][t]["type"], ty, "{t}: {b}");
+        assert_eq!(b["topics"][t]["count"], cycles, "{t}: {b}");
+    }
+    assert_eq!(b["topics"]["/tf_static"]["count"], 1, "{b}");
+    let images = b["topics"]["/subtrack/events/image"]["count"]
+        .as_u64()
+        .unwrap();
+    assert!(images > 0 && images <= cycles, "{b}");
+    assert_eq!(b["topics"]["/subtrack/events/camera_info"]["count"], images);
+    assert_eq!(b["tf_edges"]["/tf"], json!(["odom>base_link"]), "{b}");
+    assert!(
+        b["topics"]["/subtrack/target_pose"]["count"]
+            .as_u64()
+            .unwrap()
+            >= 10,
+        "{b}"
+    );
+    let _ = std::fs::remove_dir_all(&d);
+}

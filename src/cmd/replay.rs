@@ -27,6 +27,11 @@ pub struct Args {
     /// as JSON (schema `subtrack.replay_summary/1`, docs/formats.md).
     #[arg(long, value_name = "OUT.json")]
     pub summary: Option<PathBuf>,
+    /// Also write the results as a ROS 2 bag (`ros2` profile, cdr only: the frame tree,
+    /// the follower's results and the event images as standard ROS 2 messages,
+    /// docs/formats.md), which `ros2 bag play` and rosbags take.
+    #[arg(long, value_name = "BAG.mcap")]
+    pub bag: Option<PathBuf>,
     /// Event topic (default: `topics.events` of the configuration).
     #[arg(long, value_name = "TOPIC")]
     pub events_topic: Option<String>,
@@ -121,6 +126,16 @@ pub fn run(args: Args, cfg: &RobotConfig) -> Result<()> {
     let mut rc = replay_config(cfg);
     rc.copy_inputs = args.copy_inputs;
     rc.summary_json = args.summary.clone();
+    if let Some(bag) = &args.bag {
+        use subtrack_perception::outfile::same_file;
+        if same_file(bag, &args.input) || same_file(bag, &args.out) {
+            anyhow::bail!(
+                "--bag {} names the input or the --out file; give the bag its own path",
+                bag.display()
+            );
+        }
+    }
+    rc.bag = args.bag.clone();
     rc.lidar_layout = Some((u32::from(cfg.lidar.channels), u32::from(cfg.lidar.columns)));
     if let Some(t) = args.events_topic {
         rc.events_topic = t;

@@ -64,6 +64,10 @@ pub struct ReplayConfig {
     /// Also write every cycle's numbers as JSON here ([`summary`]; written beside it
     /// and renamed when complete).
     pub summary_json: Option<std::path::PathBuf>,
+    /// Also write the results as a ROS 2 bag here (`ros2` profile, cdr only: `/tf_static`,
+    /// `/tf`, the follower's results and the event images as standard ROS 2 messages,
+    /// [`writer::ros_topic`]; written beside it and renamed when complete).
+    pub bag: Option<std::path::PathBuf>,
 }
 
 /// A flag that stops a replay between two messages; clones share it.
@@ -97,6 +101,7 @@ impl Default for ReplayConfig {
             events: crate::fusion::EventParams::default(),
             interrupt: Interrupt::default(),
             summary_json: None,
+            bag: None,
             tf_static_topic: "/tf_static".into(),
             lidar_layout: None,
         }
@@ -465,8 +470,13 @@ pub fn replay_with<R: Read + Seek, W: Write + Seek, E: EventSource, C: Controlle
         }
         None => None,
     };
+    let bag = match &config.bag {
+        Some(path) => Some(RosBag::create(path, config)?),
+        None => None,
+    };
     let mut run = Run {
         json,
+        bag,
         tf: tf::StaticTf::default(),
         rig_resolved: false,
         layout_warned: false,
@@ -508,8 +518,12 @@ pub fn replay_with<R: Read + Seek, W: Write + Seek, E: EventSource, C: Controlle
         writer,
         mut summary,
         json,
+        bag,
         ..
     } = run;
+    if let Some(b) = bag {
+        b.finish()?;
+    }
     let out = writer.finish()?;
     summary.times.write += tw.elapsed();
     progress.done();
@@ -576,6 +590,64 @@ struct Run<'a, W: Write + Seek, E: EventSource, C: Controller> {
         &'a std::path::PathBuf,
         summary::SummaryWriter<std::io::BufWriter<crate::outfile::OutputFile>>,
     )>,
+    bag: Option<RosBag<'a>>,
+}
+
+/// The results as a ROS 2 bag ([`ReplayConfig::bag`]).
+struct RosBag<'a> {
+    path: &'a std::path::PathBuf,
+    writer: McapLogWriter<std::io::BufWriter<crate::outfile::OutputFile>>,
+    tree: writer::FrameTree,
+    statics_written: bool,
+}
+
+impl<'a> RosBag<'a> {
+    fn create(path: &'a std::path::PathBuf, config: &ReplayConfig) -> Result<Self, ReplayError> {
+        let f = crate::outfile::OutputFile::create(path, &[])?;
+        let writer = McapLogWriter::new(std::io::BufWriter::new(f), "ros2")?.with_event_images();
+        let tree =
+            writer::FrameTree::new(&config.world_frame, &config.robot_frame, config.fusion.rig);
+        Ok(Self {
+            path,
+            writer,
+            tree,
+            statics_written: false,
+        })
+    }
+
+    /// `/tf_static` once, `/tf`, then the cycle's results.
+    fn cycle(
+        &mut self,
+        c: &CycleOutput,
+        rig: &subtrack_core::frames::SensorRig,
+    ) -> Result<(), ReplayError> {
+        let t_ns = c.t_us * 1_000;
+        if !self.statics_written {
+            let s = writer::FrameTree::ros(&self.tree.statics(), t_ns);
+            self.writer
+                .write_cdr("/tf_static", schemas::TF_MESSAGE, t_ns, &s.encode())?;
+            self.statics_written = true;
+        }
+        let odom = self.tree.odometry(
+            f64::from(c.pose.x),
+            f64::from(c.pose.y),
+            f64::from(c.pose.yaw),
+        );
+        let tf = writer::FrameTree::ros(&[odom], t_ns);
+        self.writer
+            .write_cdr("/tf", schemas::TF_MESSAGE, t_ns, &tf.encode())?;
+        writer::write_ros_results(&mut self.writer, &self.tree.world, rig, c, t_ns)?;
+        Ok(())
+    }
+
+    fn finish(self) -> Result<(), ReplayError> {
+        let path = self.path;
+        let w = self.writer.finish()?;
+        w.into_inner()
+            .map_err(|e| json_error(path)(e.into_error()))?
+            .commit()?;
+        Ok(())
+    }
 }
 
 impl<W: Write + Seek, E: EventSource, C: Controller> Run<'_, W, E, C> {
@@ -599,6 +671,9 @@ impl<W: Write + Seek, E: EventSource, C: Controller> Run<'_, W, E, C> {
             }
             self.out_writer
                 .write(&mut self.writer, &c, &mut self.summary)?;
+            if let Some(b) = &mut self.bag {
+                b.cycle(&c, &self.config.fusion.rig)?;
+            }
         }
         self.summary.times.write += tw.elapsed();
         Ok(())
@@ -670,6 +745,10 @@ impl<W: Write + Seek, E: EventSource, C: Controller> Run<'_, W, E, C> {
             let tw = Instant::now();
             self.out_writer
                 .observe_events(stamp_us(&p.header, msg.log_time), &p);
+            if let Some(b) = &mut self.bag {
+                b.writer
+                    .observe_event_packet(stamp_us(&p.header, msg.log_time), &p);
+            }
             self.summary.times.write += tw.elapsed();
             let tf = Instant::now();
             let r = self.node.push(

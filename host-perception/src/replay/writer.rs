@@ -113,6 +113,14 @@ impl<W: Write + Seek> McapLogWriter<W> {
         self
     }
 
+    /// Keeps the events of `packet` (stamped `t_us`) for the event images without
+    /// writing the packet (when event images are on).
+    pub fn observe_event_packet(&mut self, t_us: u64, packet: &EventPacket<'_>) {
+        if let Some(im) = self.events.as_mut() {
+            im.push(t_us, packet);
+        }
+    }
+
     /// Writes the image of `window`'s events (its blinking clusters highlighted) and the
     /// calibration of `intrinsics`, stamped `stamp_ns`, in the `camera` frame; nothing
     /// when event images are off or no packet has been decoded yet.
