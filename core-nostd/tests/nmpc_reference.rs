@@ -185,6 +185,8 @@ struct Figures {
     worst_short: f64,
     infeasible: usize,
     iterations: u32,
+    /// Most ADMM iterations of one cold solve on a feasible problem (no restoration).
+    feasible_iterations: u32,
 }
 
 fn run<T: RealField + Copy + Into<f64>>(problems: &[Problem], name: &str) -> Figures {
@@ -238,6 +240,9 @@ fn run<T: RealField + Copy + Into<f64>>(problems: &[Problem], name: &str) -> Fig
             );
         }
         fig.iterations = fig.iterations.max(sol.qp_iterations);
+        if !pr.infeasible {
+            fig.feasible_iterations = fig.feasible_iterations.max(sol.qp_iterations);
+        }
         if said_infeasible != pr.infeasible {
             fig.disagreements.push(pr.id);
         }
@@ -271,7 +276,7 @@ fn check(fig: &Figures, total: usize, name: &str) {
     println!(
         "{name}: {total} problems ({} infeasible by the reference): relative cost gap median {:.4} % p95 {:.4} % max {:.4} %; \
          intrusions where the reference keeps the radius {} {:?}; status agreement {:.1} % (differ: {:?}); \
-         infeasible: worst shortfall against the max-min plan {:.4} m {:?}; most QP iterations {}",
+         infeasible: worst shortfall against the max-min plan {:.4} m {:?}; most ADMM iterations {} (feasible problems {})",
         fig.infeasible,
         100.0 * percentile(&fig.gaps, 0.5),
         100.0 * percentile(&fig.gaps, 0.95),
@@ -283,6 +288,7 @@ fn check(fig: &Figures, total: usize, name: &str) {
         fig.worst_short,
         fig.short,
         fig.iterations,
+        fig.feasible_iterations,
     );
     assert!(
         percentile(&fig.gaps, 0.95) <= 0.01,

@@ -88,6 +88,9 @@ pub struct NmpcParams {
     pub cold_starts: u32,
     /// SQP iterations each start of a cold solve gets before the best goes on (default 2).
     pub probe_iterations: u32,
+    /// ADMM iterations of each QP of those probes (default 30, the full QPs 40): the
+    /// probes only rank the starts, and the saved iterations bound the cold solve's cost.
+    pub probe_qp_iterations: u32,
     /// Trial radii of a cold solve's restoration phase, the bisection that looks for
     /// the plan of greatest least distance when the standoff is not kept (default 8).
     pub restore_trials: u32,
@@ -126,6 +129,7 @@ impl Default for NmpcParams {
             cold_sqp_iterations: 30,
             cold_starts: 8,
             probe_iterations: 2,
+            probe_qp_iterations: 30,
             restore_trials: 8,
             restore_iterations: 4,
             restore_starts: 3,
@@ -189,6 +193,9 @@ impl NmpcParams {
         }
         if self.probe_iterations == 0 || self.probe_iterations > self.cold_sqp_iterations {
             return Err(CoreError::InvalidParameter("probe_iterations"));
+        }
+        if self.probe_qp_iterations == 0 || self.probe_qp_iterations > self.qp.max_iterations {
+            return Err(CoreError::InvalidParameter("probe_qp_iterations"));
         }
         if self.restore_trials == 0 || self.restore_trials > 30 {
             return Err(CoreError::InvalidParameter("restore_trials"));
@@ -653,7 +660,7 @@ impl<T: RealField + Copy, const N: usize> Nmpc<T, N> {
             p.max_sqp_iterations
         };
         let run = if cold {
-            self.multi_start(p.cold_starts as usize, p.probe_iterations, cap)
+            self.multi_start(p.cold_starts as usize, cap)
         } else {
             self.sqp(Phase::Track, cap)
         };

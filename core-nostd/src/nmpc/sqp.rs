@@ -108,13 +108,19 @@ impl<T: RealField + Copy, const N: usize> Nmpc<T, N> {
     /// Up to `max_iterations` SQP iterations of `phase` from the current plan, each a QP
     /// step globalised by a backtracking line search on the merit function.
     pub(super) fn sqp(&mut self, phase: Phase<T>, max_iterations: u32) -> SqpRun {
+        self.sqp_with(phase, max_iterations, self.params.qp.max_iterations)
+    }
+
+    /// [`Self::sqp`] with each QP capped at `qp_iterations` ADMM iterations.
+    fn sqp_with(&mut self, phase: Phase<T>, max_iterations: u32, qp_iterations: u32) -> SqpRun {
         let mut run = SqpRun {
             iterations: 0,
             qp_iterations: 0,
             end: SqpEnd::Capped,
         };
         let tol: T = cst(self.params.sqp_tolerance);
-        let settings = self.params.qp;
+        let mut settings = self.params.qp;
+        settings.max_iterations = qp_iterations;
         let mut phi = self.merit(phase);
         for _ in 0..max_iterations {
             run.iterations += 1;
@@ -253,10 +259,15 @@ impl<T: RealField + Copy, const N: usize> Nmpc<T, N> {
     }
 
     /// A cold solve's multi-start: the `starts` best-scoring starting plans (the held
-    /// previous input among them) each get `probe` SQP iterations; the SQP then goes on
-    /// from the best result up to `cap` iterations in all. Returns the whole run. One
-    /// start is the held previous input alone.
-    pub(super) fn multi_start(&mut self, starts: usize, probe: u32, cap: u32) -> SqpRun {
+    /// previous input among them) each get `probe_iterations` SQP iterations of QPs
+    /// capped at `probe_qp_iterations` (the probes only rank the starts); the SQP then
+    /// goes on from the best result up to `cap` iterations in all. Returns the whole run.
+    /// One start is the held previous input alone.
+    pub(super) fn multi_start(&mut self, starts: usize, cap: u32) -> SqpRun {
+        let (probe, probe_qp) = (
+            self.params.probe_iterations,
+            self.params.probe_qp_iterations,
+        );
         let phase = Phase::Track;
         let starts = starts.clamp(1, MAX_STARTS);
         if starts == 1 {
@@ -273,7 +284,7 @@ impl<T: RealField + Copy, const N: usize> Nmpc<T, N> {
         for &(_, i) in &top[..filled] {
             self.load_start(i, &hold);
             self.admm.reset_multipliers();
-            let run = self.sqp(phase, probe);
+            let run = self.sqp_with(phase, probe, probe_qp);
             total.iterations += run.iterations;
             total.qp_iterations += run.qp_iterations;
             let m = self.merit(phase);
@@ -355,6 +366,8 @@ impl<T: RealField + Copy, const N: usize> Nmpc<T, N> {
         let (mut lo, mut hi) = (best, self.radius);
         let (mut qp_it, mut sqp_it) = (0, 0);
         let mut radius = start;
+        // Whether `ubar` is the best plan already (then it needs no second rollout).
+        let mut at_best = true;
         for _ in 0..trials {
             self.admm.reset_multipliers();
             let run = self.sqp(Phase::Restore { radius }, iterations);
@@ -365,7 +378,8 @@ impl<T: RealField + Copy, const N: usize> Nmpc<T, N> {
             } else {
                 self.min_distance()
             };
-            if d > best {
+            at_best = d > best;
+            if at_best {
                 best = d;
                 self.ubest = self.ubar;
             }
@@ -380,8 +394,11 @@ impl<T: RealField + Copy, const N: usize> Nmpc<T, N> {
             lo = lo.max(best);
             radius = (lo + hi) * half;
             self.use_best();
+            at_best = true;
         }
-        self.use_best();
+        if !at_best {
+            self.use_best();
+        }
         self.admm.reset_multipliers();
         (best, qp_it, sqp_it)
     }

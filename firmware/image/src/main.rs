@@ -169,6 +169,9 @@ fn main() -> ! {
     let mut solve_ticks = [0u32; MAX_STEPS];
     let mut cold_ticks = [0u32; MAX_STEPS];
     let mut cold = 0usize;
+    // Warm cycles that also restored: (count, worst ticks); cold multi-starts: worst ticks.
+    let mut restoring = (0usize, 0u32);
+    let mut multi_start = 0u32;
     let mut pair_ticks = [0u32; MAX_STEPS];
     let mut n = 0usize;
     let mut line = Line(heapless::String::new());
@@ -199,7 +202,15 @@ fn main() -> ! {
         // Always a command: a step the follower refuses brakes, and the loop goes on.
         let result = runner.step(&step);
         let ticks = elapsed(start);
-        if result.iterations.0 > follow_params().nmpc.max_sqp_iterations {
+        let warm_iterations = follow_params().nmpc.max_sqp_iterations;
+        if result.iterations.0 == warm_iterations + 1 {
+            // A warm cycle that also took one restoration iteration (its plan entered the
+            // standoff): two QPs. Timed apart from the steady cycles and from the cold ones.
+            restoring = (restoring.0 + 1, restoring.1.max(ticks));
+            cold_ticks[cold] = ticks;
+            cold += 1;
+        } else if result.iterations.0 > warm_iterations {
+            multi_start = multi_start.max(ticks);
             cold_ticks[cold] = ticks;
             cold += 1;
         } else {
@@ -228,6 +239,16 @@ fn main() -> ! {
         out,
         "# cold_cycle_instructions count {cold} worst {} (goal {})",
         cold_worst * ipt,
+        budget::COLD_CYCLE_GOAL_INSTRUCTIONS
+    );
+    let _ = writeln!(
+        out,
+        "#   of which warm + one restoration iteration: count {} worst {} (steady goal {}); \
+         multi-start worst {} (goal {})",
+        restoring.0,
+        restoring.1 * ipt,
+        budget::CYCLE_INSTRUCTIONS,
+        multi_start * ipt,
         budget::COLD_CYCLE_GOAL_INSTRUCTIONS
     );
     let _ = writeln!(
