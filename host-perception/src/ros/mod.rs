@@ -10,8 +10,9 @@ pub mod schemas;
 
 pub use cdr::{CdrError, CdrReader, CdrWriter};
 pub use msgs::{
-    CameraInfo, EventPacket, Float64, Header, Image, Marker, MarkerArray, Odometry, Path, PointCloud2,
-    PointField, Pose, PoseStamped, StdString, TfMessage, Time, TransformStamped, Twist,
+    CameraInfo, EventPacket, Float64, Header, Image, Marker, MarkerArray, Odometry, Path,
+    PointCloud2, PointField, Pose, PoseStamped, StdString, TfMessage, Time, TransformStamped,
+    Twist,
 };
 
 /// One-call CDR encoders for the messages a simulator or a fixture writes.
