@@ -28,7 +28,9 @@ use subtrack_perception::replay::log::LogReader;
 use subtrack_testkit::netns;
 
 mod run_util;
-use run_util::{only_file, recorded_commands, replayed_commands, topic_counts};
+use run_util::{
+    assert_recorded_as_received, only_file, recorded_commands, replayed_commands, topic_counts,
+};
 
 const BIN: &str = env!("CARGO_BIN_EXE_subtrack");
 /// The slice of the demo route published: log seconds [START, START + LEN).
@@ -369,24 +371,7 @@ fn run_follows_stops_safely_records_and_replays_bit_for_bit() {
     let file_a = only_file(&rec_a, ".mcap");
     let live = recorded_commands(&file_a, "/subtrack/run/cmd");
     // The recording is complete: every message the run took in is in it.
-    let counts = topic_counts(&file_a);
-    for (input, topic) in [
-        ("lidar", "/ouster/points"),
-        ("events", "/event_camera/events"),
-        ("odometry", "/odom"),
-    ] {
-        let line = err_a
-            .lines()
-            .find(|l| l.starts_with(input) && l.ends_with(" messages"))
-            .unwrap_or_else(|| panic!("no count of {input} in:\n{err_a}"));
-        let n: u64 = line.split_whitespace().nth(1).unwrap().parse().unwrap();
-        assert!(n > 0, "{input}: nothing received");
-        assert_eq!(
-            counts.get(topic).copied(),
-            Some(n),
-            "{topic} recorded vs received"
-        );
-    }
+    assert_recorded_as_received(&topic_counts(&file_a), &err_a);
     let out = dir.join("replay-a.mcap");
     let o = subtrack(&[
         "replay",

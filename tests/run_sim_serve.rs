@@ -30,7 +30,9 @@ use subtrack_live::run::STALL_HOLD;
 use subtrack_testkit::netns;
 
 mod run_util;
-use run_util::{only_file, recorded_commands, replayed_commands, topic_counts};
+use run_util::{
+    assert_recorded_as_received, only_file, recorded_commands, replayed_commands, topic_counts,
+};
 
 const BIN: &str = env!("CARGO_BIN_EXE_subtrack");
 /// One served pair at a time: two would share the cores and miss real time more.
@@ -173,23 +175,7 @@ fn serve_and_run(name: &str, extra: &[&str]) -> Served {
     // The recording is complete, with the latency summary.
     let file = only_file(&rec, ".mcap");
     let counts = topic_counts(&file);
-    for (input, topic) in [
-        ("lidar", "/ouster/points"),
-        ("events", "/event_camera/events"),
-        ("odometry", "/odom"),
-    ] {
-        let line = rerr
-            .lines()
-            .find(|l| l.starts_with(input) && l.ends_with(" messages"))
-            .unwrap_or_else(|| panic!("no count of {input} in:\n{rerr}"));
-        let n: u64 = line.split_whitespace().nth(1).unwrap().parse().unwrap();
-        assert!(n > 0, "{input}: nothing received");
-        assert_eq!(
-            counts.get(topic).copied(),
-            Some(n),
-            "{topic} recorded vs received"
-        );
-    }
+    assert_recorded_as_received(&counts, &rerr);
     // The summary: the figures printed on exit, as JSON (checked against that text).
     let summary = recorded_texts(&file, "/subtrack/run/summary");
     assert_eq!(summary.len(), 1, "{summary:?}");

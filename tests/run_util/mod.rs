@@ -67,6 +67,28 @@ pub fn topic_counts(file: &Path) -> std::collections::BTreeMap<String, u64> {
     out
 }
 
+/// Every input `run` counted on its exit lines (`stderr`) is in the recording, as many
+/// times as it was received, and none is empty.
+pub fn assert_recorded_as_received(counts: &std::collections::BTreeMap<String, u64>, stderr: &str) {
+    for (input, topic) in [
+        ("lidar", "/ouster/points"),
+        ("events", "/event_camera/events"),
+        ("odometry", "/odom"),
+    ] {
+        let line = stderr
+            .lines()
+            .find(|l| l.starts_with(input) && l.ends_with(" messages"))
+            .unwrap_or_else(|| panic!("no count of {input} in:\n{stderr}"));
+        let n: u64 = line.split_whitespace().nth(1).unwrap().parse().unwrap();
+        assert!(n > 0, "{input}: nothing received");
+        assert_eq!(
+            counts.get(topic).copied(),
+            Some(n),
+            "{topic} recorded vs received"
+        );
+    }
+}
+
 pub fn only_file(dir: &Path, suffix: &str) -> PathBuf {
     let files: Vec<PathBuf> = std::fs::read_dir(dir)
         .unwrap()
