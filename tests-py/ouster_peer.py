@@ -20,6 +20,17 @@
                                         of a wrong init_id, one of the wrong profile); write
                                         the frames ouster-sdk's FrameBatcher makes of the clean
                                         packets as OUT.json and OUT.<i>.os_sensor.xyz.
+  ouster_peer.py decode META PACKETS OUT
+                                        decode PACKETS (lidar packets back to back, each of
+                                        the metadata's packet size: subtrack's encoder,
+                                        hil-tests/tests/ouster_serve.rs) with ouster-sdk's
+                                        own packet accessors and FrameBatcher; write OUT.json
+                                        (per packet: type, frame id, init_id, prod_sn, CRC as
+                                        sent and as computed, validate() against META; per
+                                        frame: frame id, measurement ids, timestamps, status)
+                                        and per frame i OUT.<i>.<FIELD> (the field destaggered
+                                        by ouster-sdk, in its own dtype) and OUT.<i>.xyz
+                                        (float64 h x w x 3, os_sensor, destaggered).
 """
 import json
 import socket
@@ -203,11 +214,42 @@ def _packets(info, bufs):
     return out
 
 
+def cmd_decode(meta, packets_path, out):
+    info = SensorInfo(open(meta).read())
+    pf = PacketFormat.from_info(info)
+    data = open(packets_path, "rb").read()
+    size = pf.lidar_packet_size
+    if len(data) % size:
+        sys.exit(f"{len(data)} bytes are not whole packets of {size}")
+    packets = _packets(info, [data[i:i + size] for i in range(0, len(data), size)])
+    headers = [{"packet_type": p.packet_type(), "frame_id": p.frame_id(),
+                "init_id": p.init_id(), "prod_sn": p.prod_sn(), "crc": p.crc(),
+                "calculated_crc": p.calculate_crc(),
+                "validate": str(p.validate(info, pf))} for p in packets]
+    lut = core.XYZLut(info, use_extrinsics=False)
+    result = {"packets": headers, "frames": []}
+    for i, f in enumerate(batch(info, packets)):
+        result["frames"].append({"frame_id": int(f.frame_id),
+                                 "measurement_id": f.measurement_id.tolist(),
+                                 "timestamp": [int(t) for t in f.timestamp],
+                                 "status": [int(s) for s in f.status],
+                                 "fields": sorted(f.fields)})
+        for name in f.fields:
+            a = np.ascontiguousarray(core.destagger(info, f.field(name)))
+            a.tofile(f"{out}.{i}.{name}")
+        xyz = core.destagger(info, lut(f.field("RANGE")))
+        np.ascontiguousarray(xyz, dtype=np.float64).tofile(f"{out}.{i}.xyz")
+    with open(out + ".json", "w") as fh:
+        json.dump(result, fh)
+
+
 if __name__ == "__main__":
     if sys.argv[1] == "frames":
         cmd_frames(*sys.argv[2:5])
     elif sys.argv[1] == "meta":
         cmd_meta(*sys.argv[2:5])
+    elif sys.argv[1] == "decode":
+        cmd_decode(*sys.argv[2:5])
     elif sys.argv[1] == "send":
         cmd_send(*sys.argv[2:6])
     else:

@@ -7,6 +7,7 @@ pub mod geom;
 pub mod harness;
 pub mod lidar;
 pub mod metrics;
+pub mod ouster;
 pub mod person;
 pub mod report;
 pub mod rng;

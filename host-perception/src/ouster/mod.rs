@@ -13,6 +13,8 @@
 //!   [`crate::lidar::LidarDetector::detect_kept`] clusters).
 //! - [`xyz`]: ouster-sdk's XYZ lookup, points in `os_sensor` or `os_lidar`.
 //! - [`udp`]: the live receiver on a UDP socket.
+//! - `encode` (feature `encode`): the sensor's side, frames to packets and the
+//!   metadata JSON, for the simulator.
 //!
 //! ```no_run
 //! use std::sync::Arc;
@@ -35,6 +37,8 @@
 //! ```
 
 pub mod cloud;
+#[cfg(feature = "encode")]
+pub mod encode;
 pub mod fields;
 pub mod frame;
 pub mod metadata;
@@ -44,6 +48,8 @@ pub mod udp;
 pub mod xyz;
 
 pub use cloud::frame_to_cloud;
+#[cfg(feature = "encode")]
+pub use encode::{EncodeError, PacketEncoder, SensorIdentity, metadata_json};
 pub use fields::{Field, Frame};
 pub use frame::{Assembler, Completion, FrameInfo, FrameSink, FrameStats};
 pub use metadata::{ColumnWindow, DataFormat, LidarMode, MetadataError, Profile, SensorMetadata};
