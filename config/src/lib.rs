@@ -459,13 +459,16 @@ pub enum AutopilotKind {
     Px4Rover,
     /// ArduPilot Rover in GUIDED: forward speed and yaw rate, reverse allowed.
     ArdupilotRover,
+    /// A ROS base driver (p2os, rosaria, a ros2_control diff drive): the command as
+    /// `geometry_msgs/msg/Twist` on `autopilot.cmd_vel_topic` over DDS, no MAVLink.
+    Ros2CmdVel,
 }
 
 /// The autopilot firmware and the gains the command mapping needs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Autopilot {
-    /// `px4-rover` (the paper's robot) or `ardupilot-rover`.
+    /// `px4-rover` (the paper's robot), `ardupilot-rover` or `ros2-cmd-vel`.
     pub kind: AutopilotKind,
     /// PX4's `RO_YAW_P` (1/s), as set on the autopilot.
     pub yaw_p: f32,
@@ -473,6 +476,12 @@ pub struct Autopilot {
     pub yaw_rate_limit_deg_s: f32,
     /// Arm again after the autopilot rebooted (needs `mavlink.arm`); off: never.
     pub rearm_after_reboot: bool,
+    /// `ros2-cmd-vel`: the ROS 2 topic of the Twist commands (reliable, keep last 10).
+    pub cmd_vel_topic: String,
+    /// `ros2-cmd-vel`: how often a Twist is published while running, hertz.
+    pub cmd_vel_hz: f32,
+    /// `ros2-cmd-vel`: a command older than this is replaced by a zero Twist, seconds.
+    pub cmd_vel_timeout_s: f32,
 }
 
 impl Default for Autopilot {
@@ -482,6 +491,9 @@ impl Default for Autopilot {
             yaw_p: 10.0,
             yaw_rate_limit_deg_s: 360.0,
             rearm_after_reboot: false,
+            cmd_vel_topic: "/cmd_vel".into(),
+            cmd_vel_hz: 20.0,
+            cmd_vel_timeout_s: 0.5,
         }
     }
 }
@@ -649,6 +661,20 @@ fn url_ok(url: &str) -> bool {
         "serial" => !host.is_empty() && tail.parse::<u32>().is_ok_and(|b| b > 0),
         _ => false,
     }
+}
+
+/// An absolute, fully qualified ROS 2 topic name (the ROS 2 name rules without `~` or
+/// substitutions): `/` then tokens of `[A-Za-z0-9_]`, none empty or starting with a digit.
+fn ros_topic_ok(name: &str) -> bool {
+    let Some(rest) = name.strip_prefix('/') else {
+        return false;
+    };
+    !rest.is_empty()
+        && rest.split('/').all(|t| {
+            !t.is_empty()
+                && !t.starts_with(|c: char| c.is_ascii_digit())
+                && t.chars().all(|c| c.is_ascii_alphanumeric() || c == '_')
+        })
 }
 
 /// Exactly two numbers, `[low, high]` (a longer array is an error, not cut short).
@@ -963,6 +989,7 @@ impl RobotConfig {
         )?;
         positive("autopilot.yaw_p", a.yaw_p)?;
         positive("autopilot.yaw_rate_limit_deg_s", a.yaw_rate_limit_deg_s)?;
+        self.validate_cmd_vel()?;
         let m = &self.mavlink;
         let scheme_ok = ["udpout:", "udpin:", "serial:"]
             .iter()
@@ -1045,6 +1072,57 @@ impl RobotConfig {
             )?;
         }
         self.validate_inputs()
+    }
+
+    /// The `ros2-cmd-vel` keys, and the settings that contradict that profile (a ROS base
+    /// driver has no MAVLink link: nothing to arm, no autopilot pose).
+    fn validate_cmd_vel(&self) -> Result<(), ConfigError> {
+        let a = &self.autopilot;
+        check(
+            ros_topic_ok(&a.cmd_vel_topic),
+            "autopilot.cmd_vel_topic",
+            &a.cmd_vel_topic,
+            "must be an absolute ROS 2 topic name: '/' then tokens of letters, digits and '_' \
+             (not starting with a digit), separated by single '/'",
+        )?;
+        check(
+            a.cmd_vel_hz.is_finite() && (10.0..=1000.0).contains(&a.cmd_vel_hz),
+            "autopilot.cmd_vel_hz",
+            a.cmd_vel_hz,
+            "must be 10..=1000 (the zero-twist watchdog publishes at this rate)",
+        )?;
+        check(
+            a.cmd_vel_timeout_s.is_finite()
+                && a.cmd_vel_timeout_s > 0.0
+                && a.cmd_vel_timeout_s * a.cmd_vel_hz >= 2.0,
+            "autopilot.cmd_vel_timeout_s",
+            a.cmd_vel_timeout_s,
+            "must be > 0 and at least two periods of autopilot.cmd_vel_hz",
+        )?;
+        if a.kind != AutopilotKind::Ros2CmdVel {
+            return Ok(());
+        }
+        check(
+            !self.mavlink.arm,
+            "mavlink.arm",
+            self.mavlink.arm,
+            "must be false with [autopilot] kind = \"ros2-cmd-vel\": a ROS base driver is not \
+             armed over MAVLink (enable its motors on the driver's side)",
+        )?;
+        check(
+            !a.rearm_after_reboot,
+            "autopilot.rearm_after_reboot",
+            a.rearm_after_reboot,
+            "must be false with [autopilot] kind = \"ros2-cmd-vel\": there is no autopilot to \
+             re-arm",
+        )?;
+        check(
+            !matches!(self.inputs.odometry, OdometryInput::Mavlink),
+            "inputs.odometry.kind",
+            "\"mavlink\"",
+            "must be \"ros2\" with [autopilot] kind = \"ros2-cmd-vel\": there is no MAVLink \
+             link to take the pose from (use the driver's or the LiDAR odometry's topic)",
+        )
     }
 
     fn validate_inputs(&self) -> Result<(), ConfigError> {
@@ -1265,6 +1343,57 @@ mod tests {
                 other => panic!("{text}: expected {key} out of range, got {other:?}"),
             }
         }
+    }
+
+    #[test]
+    fn the_cmd_vel_profile_parses_and_refuses_what_contradicts_it() {
+        let ok = "[autopilot]\nkind = \"ros2-cmd-vel\"\ncmd_vel_topic = \"/p3at/cmd_vel\"\n\
+                  [nmpc]\nv_min = -0.5\n";
+        let c = RobotConfig::from_toml(ok, "t.toml").unwrap();
+        assert_eq!(c.autopilot.kind, AutopilotKind::Ros2CmdVel);
+        assert_eq!(c.autopilot.cmd_vel_topic, "/p3at/cmd_vel");
+        assert_eq!(RobotConfig::default().autopilot.cmd_vel_topic, "/cmd_vel");
+        let k = "[autopilot]\nkind = \"ros2-cmd-vel\"\n";
+        for (text, key) in [
+            (format!("{k}[mavlink]\narm = true\n"), "mavlink.arm"),
+            (
+                format!("{k}rearm_after_reboot = true\n"),
+                "autopilot.rearm_after_reboot",
+            ),
+            (
+                format!("{k}[inputs.odometry]\nkind = \"mavlink\"\n"),
+                "inputs.odometry.kind",
+            ),
+            (format!("{k}cmd_vel_hz = 5.0\n"), "autopilot.cmd_vel_hz"),
+            (
+                format!("{k}cmd_vel_timeout_s = 0.05\n"),
+                "autopilot.cmd_vel_timeout_s",
+            ),
+        ] {
+            match RobotConfig::from_toml(&text, "t.toml") {
+                Err(ConfigError::OutOfRange { key: got, .. }) => assert_eq!(got, key, "{text}"),
+                other => panic!("{text}: expected {key} refused, got {other:?}"),
+            }
+        }
+        for bad in [
+            "cmd_vel",
+            "/",
+            "/cmd vel",
+            "//cmd_vel",
+            "/cmd_vel/",
+            "/1cmd",
+            "/a-b",
+        ] {
+            let text = format!("{k}cmd_vel_topic = \"{bad}\"\n");
+            match RobotConfig::from_toml(&text, "t.toml") {
+                Err(ConfigError::OutOfRange { key, .. }) => {
+                    assert_eq!(key, "autopilot.cmd_vel_topic", "{bad}")
+                }
+                other => panic!("{bad}: expected the topic refused, got {other:?}"),
+            }
+        }
+        // The MAVLink-only rules stay with their profiles: arming is fine for PX4.
+        assert!(RobotConfig::from_toml("[mavlink]\narm = true\n", "t.toml").is_ok());
     }
 
     #[test]

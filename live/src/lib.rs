@@ -2,6 +2,7 @@
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]
 
+pub mod cmd_vel;
 mod error;
 pub mod input;
 pub mod listen;

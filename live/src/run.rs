@@ -13,7 +13,13 @@
 //! the robot's pose is known (odometry) and the autopilot's heartbeat names the
 //! configured firmware. Safe stop (interrupt, duration): zero setpoints for
 //! [`STOP_ZERO`], then Hold, then a disarm only if this run armed the vehicle.
+//!
+//! With the `ros2-cmd-vel` profile ([`crate::cmd_vel`]) there is no MAVLink link: the
+//! start waits for a subscriber of the Twist topic instead of a heartbeat, the commands
+//! leave as Twists with the zero-twist watchdog, and the stop is zero twists for
+//! [`STOP_ZERO`].
 
+use crate::cmd_vel::{CmdVelOptions, CmdVelOut};
 use crate::input::Event as InputEvent;
 use crate::listen::{Running, describe, start};
 use crate::recorder::{self, RecordOptions, Recorder};
@@ -70,10 +76,12 @@ pub struct RunOptions {
     pub pipeline: ReplayConfig,
     /// The NMPC.
     pub nmpc: subtrack_core::nmpc::NmpcParams,
-    /// The autopilot link.
+    /// The autopilot link (with `cmd_vel`, only its perception timeout is used).
     pub link: LinkConfig,
-    /// Where the autopilot is.
+    /// Where the autopilot is (unused with `cmd_vel`).
     pub endpoint: Endpoint,
+    /// `Some`: the `ros2-cmd-vel` profile, Twists over DDS instead of the MAVLink link.
+    pub cmd_vel: Option<CmdVelOptions>,
     /// The flight recorder; `None` records nothing.
     pub record: Option<RecordOptions>,
     /// Stop after this long (tests, benches); `None`: until interrupted.
@@ -258,7 +266,10 @@ struct Rt<'a> {
     opts: &'a RunOptions,
     plans: Vec<InputPlan>,
     node: Node,
-    bridge: Bridge,
+    /// The MAVLink link (`None` with the `ros2-cmd-vel` profile).
+    bridge: Option<Bridge>,
+    /// The Twist publisher of the `ros2-cmd-vel` profile.
+    cmd_vel: Option<CmdVelOut>,
     recorder: Option<Recorder>,
     cycles: Vec<CycleOutput>,
     report: RunReport,
@@ -366,10 +377,14 @@ impl Rt<'_> {
 
     /// Hands a command to the link, to leave at the next step; recorded.
     fn send(&mut self, cmd: VelocityCommand, log_ns: u64) -> Result<(), LiveError> {
-        let t = self.bridge.now_us();
-        let link = self.bridge.link_mut();
-        link.set_velocity(cmd, t);
-        link.setpoint_due_now();
+        if let Some(c) = &self.cmd_vel {
+            c.set(cmd);
+        } else if let Some(b) = self.bridge.as_mut() {
+            let t = b.now_us();
+            let link = b.link_mut();
+            link.set_velocity(cmd, t);
+            link.setpoint_due_now();
+        }
         let frame = self.opts.pipeline.robot_frame.clone();
         let msg = recorder::twist_stamped(log_ns, &frame, cmd.v, cmd.omega);
         self.record_output(TOPIC_SETPOINT, recorder::TWIST_STAMPED, log_ns, &msg)
@@ -377,11 +392,30 @@ impl Rt<'_> {
 
     /// One turn of the link; link events recorded and printed.
     fn step_link(&mut self, wait: Duration, status: &mut dyn Write) -> Result<(), LiveError> {
-        let events = self.bridge.step(wait).map_err(|e| LiveError::Link {
-            endpoint: format!("{:?}", self.opts.endpoint),
-            reason: e.to_string(),
-        })?;
-        let sent = self.bridge.link().stats().setpoints_sent;
+        // (line, whether the autopilot was lost), commands sent so far, streaming now.
+        let (events, sent, streaming): (Vec<(String, bool)>, u64, bool) =
+            match (self.cmd_vel.as_ref(), self.bridge.as_mut()) {
+                (Some(c), _) => {
+                    // The Twists leave from their own thread; this only paces the loop.
+                    std::thread::sleep(wait);
+                    let lines = c.take_events().into_iter().map(|l| (l, false));
+                    (lines.collect(), c.sent(), self.started)
+                }
+                (None, Some(b)) => {
+                    let ev = b.step(wait).map_err(|e| LiveError::Link {
+                        endpoint: format!("{:?}", self.opts.endpoint),
+                        reason: e.to_string(),
+                    })?;
+                    let ev = ev.into_iter().map(|e| {
+                        let lost = matches!(e, LinkEvent::HeartbeatLost { .. });
+                        (e.to_string(), lost)
+                    });
+                    let link = b.link();
+                    let on = matches!(link.state(), LinkState::Streaming | LinkState::Offboard);
+                    (ev.collect(), link.stats().setpoints_sent, on)
+                }
+                (None, None) => (Vec::new(), 0, false),
+            };
         if sent > self.setpoints_before
             && let Some(r) = self.pending.take()
         {
@@ -390,15 +424,11 @@ impl Rt<'_> {
                 .push(wall_ns().saturating_sub(r) / 1_000);
         }
         self.setpoints_before = sent;
-        if !matches!(
-            self.bridge.link().state(),
-            LinkState::Streaming | LinkState::Offboard
-        ) {
+        if !streaming {
             // Nothing is streamed: a datum's command never leaves, it has no latency.
             self.pending = None;
         }
-        for e in events {
-            let line = e.to_string();
+        for (line, lost) in events {
             let _ = writeln!(
                 status,
                 "{}link: {line}",
@@ -415,7 +445,7 @@ impl Rt<'_> {
                 t,
                 &recorder::string_msg(&line),
             )?;
-            if matches!(e, LinkEvent::HeartbeatLost { .. }) {
+            if lost {
                 // The link is Disconnected: streaming resumes after the start gate passes again.
                 self.started = false;
             }
@@ -433,7 +463,7 @@ impl Rt<'_> {
         else {
             return Ok(());
         };
-        let Some(fix) = self.bridge.link().pose() else {
+        let Some(fix) = self.bridge.as_ref().and_then(|b| b.link().pose()) else {
             return Ok(());
         };
         if self.last_pose_at == Some(fix.at_us) {
@@ -460,7 +490,14 @@ impl Rt<'_> {
                 w.push(format!("{} ({})", p.name, describe(&p.source)));
             }
         }
-        let link = self.bridge.link();
+        if let Some(c) = &self.cmd_vel
+            && c.matched() == 0
+        {
+            w.push(format!("a subscriber of {} (the base driver)", c.topic()));
+        }
+        let Some(link) = self.bridge.as_ref().map(Bridge::link) else {
+            return w;
+        };
         match link.state() {
             LinkState::Disconnected => w.push(format!(
                 "the autopilot's heartbeat on {:?}",
@@ -480,17 +517,24 @@ impl Rt<'_> {
         if self.started || !self.waiting_for(opened).is_empty() {
             return Ok(());
         }
-        let t = self.bridge.now_us();
-        let link = self.bridge.link_mut();
-        if link.state() == LinkState::Connected {
-            // Cannot fail: connected with the right firmware (checked just above).
-            let _ = link.start_streaming(t);
+        if let Some(c) = &self.cmd_vel {
+            c.begin();
+            // Nothing to arm or disarm over cmd_vel.
+            self.armed_at_start.get_or_insert(false);
         }
-        if link.state() == LinkState::Streaming {
-            let _ = link.request_offboard();
+        if let Some(b) = self.bridge.as_mut() {
+            let t = b.now_us();
+            let link = b.link_mut();
+            if link.state() == LinkState::Connected {
+                // Cannot fail: connected with the right firmware (checked just above).
+                let _ = link.start_streaming(t);
+            }
+            if link.state() == LinkState::Streaming {
+                let _ = link.request_offboard();
+            }
+            let armed = link.autopilot().is_some_and(|a| a.armed);
+            self.armed_at_start.get_or_insert(armed);
         }
-        let armed = link.autopilot().is_some_and(|a| a.armed);
-        self.armed_at_start.get_or_insert(armed);
         self.started = true;
         self.report.started = true;
         Ok(())
@@ -566,14 +610,10 @@ impl Rt<'_> {
             .zip(rates)
             .map(|(p, r)| format!("{} {r:.1} Hz", p.name))
             .collect();
-        let link = self.bridge.link();
-        let (mode, armed) = link.autopilot().map_or(("-", false), |a| {
-            (link.config().profile.kind.mode_name(a.custom_mode), a.armed)
-        });
+        let (state, mode, armed) = self.output_state();
         parts.push(format!("case {}", self.last_case));
         parts.push(format!(
-            "link {:?} {mode}{}",
-            link.state(),
+            "link {state} {mode}{}",
             if armed { " ARMED" } else { "" }
         ));
         parts.push(match self.report.latency.summary_ms() {
@@ -583,9 +623,25 @@ impl Rt<'_> {
         parts.join(" | ")
     }
 
+    /// The command output's state for the status line and the health: the link state
+    /// (`Twist` / `TwistWaiting` with `ros2-cmd-vel`), the autopilot's mode, armed.
+    fn output_state(&self) -> (String, &'static str, bool) {
+        match &self.bridge {
+            Some(b) => {
+                let link = b.link();
+                let (mode, armed) = link.autopilot().map_or(("-", false), |a| {
+                    (link.config().profile.kind.mode_name(a.custom_mode), a.armed)
+                });
+                (format!("{:?}", link.state()), mode, armed)
+            }
+            None if self.started => ("Twist".into(), "-", false),
+            None => ("TwistWaiting".into(), "-", false),
+        }
+    }
+
     /// The health message: the status as JSON.
     fn health_json(&self, rates: &[f64]) -> String {
-        let link = self.bridge.link();
+        let (state, _, armed) = self.output_state();
         let lat = self.report.latency.summary_ms();
         let inputs: Vec<String> = self
             .plans
@@ -600,11 +656,11 @@ impl Rt<'_> {
             })
             .collect();
         format!(
-            "{{\"inputs\":[{}],\"case\":\"{}\",\"link\":\"{:?}\",\"armed\":{},\"started\":{},\"watchdog_stop\":{},\"stalled\":[{}],\"cycles\":{},\"latency_ms\":{}}}",
+            "{{\"inputs\":[{}],\"case\":\"{}\",\"link\":\"{}\",\"armed\":{},\"started\":{},\"watchdog_stop\":{},\"stalled\":[{}],\"cycles\":{},\"latency_ms\":{}}}",
             inputs.join(","),
             self.last_case,
-            link.state(),
-            link.autopilot().is_some_and(|a| a.armed),
+            state,
+            armed,
             self.started,
             self.held_by_watchdog,
             self.stalled
@@ -659,36 +715,71 @@ impl Rt<'_> {
 
     /// Zero setpoints for [`STOP_ZERO`], Hold, and a disarm if this run armed.
     fn safe_stop(&mut self, status: &mut dyn Write) -> Result<(), LiveError> {
-        let streaming = matches!(
-            self.bridge.link().state(),
-            LinkState::Streaming | LinkState::Offboard
-        );
+        if self.cmd_vel.is_some() {
+            return self.stop_cmd_vel(status);
+        }
+        let Some(link) = self.bridge.as_ref().map(Bridge::link) else {
+            return Ok(());
+        };
+        let streaming = matches!(link.state(), LinkState::Streaming | LinkState::Offboard);
         if streaming {
-            let before = self.bridge.link().stats().setpoints_sent;
+            let before = self.mav()?.link().stats().setpoints_sent;
             let end = Instant::now() + STOP_ZERO;
             while Instant::now() < end {
-                let t = self.bridge.now_us();
-                self.bridge
-                    .link_mut()
-                    .set_velocity(VelocityCommand::default(), t);
+                let b = self.mav()?;
+                let t = b.now_us();
+                b.link_mut().set_velocity(VelocityCommand::default(), t);
                 self.step_link(Duration::from_millis(5), status)?;
             }
-            self.report.stop.zero_setpoints = self.bridge.link().stats().setpoints_sent - before;
+            self.report.stop.zero_setpoints = self.mav()?.link().stats().setpoints_sent - before;
             self.report.stop.hold_requested = true;
-            let _ = self.bridge.link_mut().stop_streaming();
-            let hold = self.bridge.link().hold_command();
+            let _ = self.mav()?.link_mut().stop_streaming();
+            let hold = self.mav()?.link().hold_command();
             self.report.stop.hold_confirmed = self.confirm(&hold, status, |l| {
                 l.autopilot()
                     .is_some_and(|a| !l.config().profile.kind.in_drive_mode(a.custom_mode))
             })?;
         }
-        let armed_now = self.bridge.link().autopilot().is_some_and(|a| a.armed);
-        if self.bridge.link().config().arm && self.armed_at_start == Some(false) && armed_now {
-            let disarm = self.bridge.link().disarm_command();
+        let armed_at_start = self.armed_at_start;
+        let link = self.mav()?.link();
+        let armed_now = link.autopilot().is_some_and(|a| a.armed);
+        if link.config().arm && armed_at_start == Some(false) && armed_now {
+            let disarm = link.disarm_command();
             self.report.stop.disarm_sent = true;
             self.confirm(&disarm, status, |l| l.autopilot().is_some_and(|a| !a.armed))?;
         }
         Ok(())
+    }
+
+    /// The `ros2-cmd-vel` stop: zero twists at the command rate for [`STOP_ZERO`] (if
+    /// the run had started), then the publisher ends; the base keeps the last, a zero.
+    fn stop_cmd_vel(&mut self, status: &mut dyn Write) -> Result<(), LiveError> {
+        let Some(c) = self.cmd_vel.as_ref() else {
+            return Ok(());
+        };
+        if self.started {
+            let before = c.sent();
+            let end = Instant::now() + STOP_ZERO;
+            while Instant::now() < end {
+                if let Some(c) = &self.cmd_vel {
+                    c.set(VelocityCommand::default());
+                }
+                self.step_link(Duration::from_millis(5), status)?;
+            }
+            let sent = self.cmd_vel.as_ref().map_or(before, CmdVelOut::sent);
+            self.report.stop.zero_setpoints = sent - before;
+        }
+        if let Some(c) = self.cmd_vel.as_mut() {
+            c.stop();
+        }
+        Ok(())
+    }
+
+    /// The MAVLink link (the MAVLink profiles' stop only).
+    fn mav(&mut self) -> Result<&mut Bridge, LiveError> {
+        self.bridge
+            .as_mut()
+            .ok_or_else(|| LiveError::Config("this autopilot profile has no MAVLink link".into()))
     }
 
     /// Sends `m` every 0.3 s until `done` holds or [`STOP_CONFIRM`] passes.
@@ -703,11 +794,11 @@ impl Rt<'_> {
         while Instant::now() < end {
             if Instant::now() >= next {
                 // A failed send is retried at the next turn.
-                let _ = self.bridge.send_message(m);
+                let _ = self.mav()?.send_message(m);
                 next += Duration::from_millis(300);
             }
             self.step_link(Duration::from_millis(5), status)?;
-            if done(self.bridge.link()) {
+            if done(self.mav()?.link()) {
                 return Ok(true);
             }
         }
@@ -732,10 +823,38 @@ pub fn run(
         controller,
     )
     .map_err(|e| LiveError::Config(e.to_string()))?;
-    let bridge = Bridge::open(&opts.endpoint, opts.link)
-        .map_err(|e| LiveError::Config(format!("autopilot {:?}: {e}", opts.endpoint)))?;
+    let bridge = match opts.cmd_vel {
+        Some(_) => None,
+        None => Some(
+            Bridge::open(&opts.endpoint, opts.link)
+                .map_err(|e| LiveError::Config(format!("autopilot {:?}: {e}", opts.endpoint)))?,
+        ),
+    };
     let recorder = opts.record.clone().map(Recorder::create).transpose()?;
     let mut running = start(cfg, &plans, opts.ros_domain_env.as_deref())?;
+    let cmd_vel = match (&opts.cmd_vel, running.node.as_ref()) {
+        (None, _) => None,
+        (Some(c), Some(n)) => {
+            let p = n
+                .publisher(
+                    &c.topic,
+                    subtrack_dds::types::TWIST,
+                    subtrack_dds::Qos::Reliable,
+                )
+                .map_err(|source| LiveError::Dds {
+                    input: "cmd_vel",
+                    source,
+                })?;
+            Some(CmdVelOut::spawn(p, c)?)
+        }
+        (Some(_), None) => {
+            return Err(LiveError::Config(
+                "autopilot kind ros2-cmd-vel needs a ROS 2 input (the odometry) to share its \
+                 DDS participant"
+                    .into(),
+            ));
+        }
+    };
     let mut dog = running
         .watchdog
         .take()
@@ -751,6 +870,7 @@ pub fn run(
         plans,
         node,
         bridge,
+        cmd_vel,
         recorder,
         cycles: Vec::new(),
         report: RunReport::default(),
@@ -783,9 +903,12 @@ pub fn run(
     }
     let result = pump(&mut rt, &running, &dog, &beat, status);
     let opened = running.opened.clone();
+    // The Twist publisher lives on the inputs' participant: kept until its zeros are out.
+    let participant = running.node.take();
     running.stop();
     dog.stop();
     let stopped = rt.safe_stop(status);
+    drop(participant);
     // The pending scans and windows: their commands are recorded (replay runs them too).
     let mut rest = Vec::new();
     if rt.node.finish(&mut rest).is_err() {

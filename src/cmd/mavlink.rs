@@ -50,7 +50,7 @@ pub fn link_config(cfg: &RobotConfig) -> Result<LinkConfig> {
         perception_timeout_us: (f64::from(m.perception_stale_s) * 1e6) as u64,
         arm: m.arm,
         rearm_after_reboot: cfg.autopilot.rearm_after_reboot,
-        profile: profile(&cfg.autopilot),
+        profile: profile(&cfg.autopilot)?,
         signing,
         ..LinkConfig::default()
     };
@@ -59,18 +59,23 @@ pub fn link_config(cfg: &RobotConfig) -> Result<LinkConfig> {
     Ok(lc)
 }
 
-/// The link's autopilot profile from `[autopilot]`.
-pub fn profile(a: &subtrack_config::Autopilot) -> Profile {
-    Profile {
+/// The link's autopilot profile from `[autopilot]`; `ros2-cmd-vel` has no MAVLink link
+/// and is refused by name.
+pub fn profile(a: &subtrack_config::Autopilot) -> Result<Profile> {
+    Ok(Profile {
         kind: match a.kind {
             subtrack_config::AutopilotKind::Px4Rover => AutopilotKind::Px4Rover,
             subtrack_config::AutopilotKind::ArdupilotRover => AutopilotKind::ArduPilotRover,
+            subtrack_config::AutopilotKind::Ros2CmdVel => bail!(
+                "[autopilot] kind = \"ros2-cmd-vel\" drives a ROS base over DDS and has no \
+                 MAVLink link; use px4-rover or ardupilot-rover for this command"
+            ),
         },
         px4_rover: Px4RoverGains {
             yaw_p: a.yaw_p,
             yaw_rate_limit: a.yaw_rate_limit_deg_s.to_radians(),
         },
-    }
+    })
 }
 
 /// Runs the subcommand.

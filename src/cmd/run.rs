@@ -62,6 +62,31 @@ fn stall_fault(text: &str) -> Result<subtrack_live::run::StallFault> {
     })
 }
 
+/// The `ros2-cmd-vel` profile's settings from `[autopilot]` (`None` for the MAVLink
+/// profiles); `--autopilot URL` is refused by name with it (there is no MAVLink link).
+fn cmd_vel_options(
+    cfg: &RobotConfig,
+    autopilot: Option<&str>,
+) -> Result<Option<subtrack_live::cmd_vel::CmdVelOptions>> {
+    let a = &cfg.autopilot;
+    if a.kind != subtrack_config::AutopilotKind::Ros2CmdVel {
+        return Ok(None);
+    }
+    if let Some(url) = autopilot {
+        return Err(crate::output::usage(format!(
+            "--autopilot {url}: [autopilot] kind = \"ros2-cmd-vel\" publishes Twists on {} \
+             and has no MAVLink link; drop --autopilot",
+            a.cmd_vel_topic
+        )));
+    }
+    // Validated by the config: hz in 10..=1000, timeout > 0 and finite.
+    Ok(Some(subtrack_live::cmd_vel::CmdVelOptions {
+        topic: a.cmd_vel_topic.clone(),
+        period: Duration::from_secs_f64(1.0 / f64::from(a.cmd_vel_hz)),
+        timeout: Duration::from_secs_f64(f64::from(a.cmd_vel_timeout_s)),
+    }))
+}
+
 /// Arguments of `subtrack recover`.
 #[derive(Debug, clap::Args)]
 pub struct RecoverArgs {
@@ -84,6 +109,7 @@ pub fn run(args: Args, cfg: &RobotConfig) -> Result<()> {
                 .ok_or_else(|| crate::output::usage(format!("--seconds {s}: must be > 0")))?,
         ),
     };
+    let autopilot_flag = args.autopilot.clone();
     let url = args.autopilot.unwrap_or_else(|| cfg.mavlink.url.clone());
     let endpoint: Endpoint = url
         .parse()
@@ -106,11 +132,20 @@ pub fn run(args: Args, cfg: &RobotConfig) -> Result<()> {
     let mut pipeline = crate::cmd::replay::replay_config(cfg);
     pipeline.progress = false;
     let stderr = std::io::stderr();
+    let cmd_vel = cmd_vel_options(cfg, autopilot_flag.as_deref())?;
     let opts = RunOptions {
         pipeline,
         nmpc: cfg.nmpc_params(),
-        link: crate::cmd::mavlink::link_config(cfg)?,
+        link: match cmd_vel {
+            // No MAVLink link: only the perception timeout (input watchdog) is used.
+            Some(_) => subtrack_bridge::link::LinkConfig {
+                perception_timeout_us: (f64::from(cfg.mavlink.perception_stale_s) * 1e6) as u64,
+                ..Default::default()
+            },
+            None => crate::cmd::mavlink::link_config(cfg)?,
+        },
         endpoint,
+        cmd_vel,
         record,
         duration,
         interrupt,

@@ -13,8 +13,9 @@ rmw_cyclonedds_cpp sends them.
   subscribe --seconds S --expect N  : reads /cmd_vel (Twist, reliable, keep last 10) and
             /subtrack/odom (Odometry, best effort) until N of each came or S seconds
             passed; prints one JSON line per message received (bytes and fields).
+            With --topics, only those of the two (tests/run_cmd_vel.rs: /cmd_vel).
 
-Used by ros2-dds/tests/cyclone.rs and tests/sensors_listen.rs.
+Used by ros2-dds/tests/cyclone.rs, tests/sensors_listen.rs and tests/run_cmd_vel.rs.
 """
 
 import argparse
@@ -28,6 +29,7 @@ import cyclonedds.idl.annotations as annotate
 from cyclonedds.core import Policy, Qos
 from cyclonedds.domain import DomainParticipant
 from cyclonedds.idl import IdlStruct
+from cyclonedds.internal import InvalidSample
 from cyclonedds.idl.types import array, float32, float64, int32, sequence, uint8, uint32, uint64
 from cyclonedds.pub import DataWriter
 from cyclonedds.sub import DataReader
@@ -305,12 +307,16 @@ def subscribe(args):
         "/cmd_vel": DataReader(dp, Topic(dp, "rt/cmd_vel", Twist), qos=RELIABLE_QOS),
         "/subtrack/odom": DataReader(dp, Topic(dp, "rt/subtrack/odom", Odometry), qos=SENSOR_QOS),
     }
+    if args.topics:
+        readers = {t: r for t, r in readers.items() if t in args.topics.split(",")}
     print(json.dumps({"ready": True}), flush=True)
     got = {t: 0 for t in readers}
     end = time.monotonic() + args.seconds
     while time.monotonic() < end and min(got.values()) < args.expect:
         for t, r in readers.items():
             for s in r.take(N=16):
+                if isinstance(s, InvalidSample):
+                    continue  # a writer went away (dispose/unregister): no data
                 emit(t, got[t], s, raw=s.serialize())
                 got[t] += 1
         time.sleep(0.005)
