@@ -102,28 +102,51 @@ impl Served {
 /// `sim --serve` and `run` (with `extra` arguments) as two processes; asserts the
 /// run-side contract (stop, recording, parity) and returns the simulator's verdict.
 fn serve_and_run(name: &str, extra: &[&str]) -> Served {
+    serve_and_run_with(name, false, extra)
+}
+
+/// As [`serve_and_run`]; with `ouster_udp` the simulator sends the LiDAR as Ouster UDP
+/// lidar packets to a free 127.0.0.1 port and `run` reads them there
+/// (`[inputs.lidar] kind = "ouster-udp"`) with the metadata the simulator wrote.
+fn serve_and_run_with(name: &str, ouster_udp: bool, extra: &[&str]) -> Served {
     let dir = temp_dir(name);
     let port = free_port().to_string();
     let ap = format!("127.0.0.1:{port}");
     let sim_dir = dir.join("sim");
     let (sim_out, sim_err) = (dir.join("sim.out"), dir.join("sim.err"));
-    let mut sim = spawn(
-        &[
-            "sim",
-            "--scenario",
-            "smoke",
-            "--serve",
-            "--mavlink",
-            &ap,
-            "--out",
-            sim_dir.to_str().unwrap(),
-        ],
-        &sim_out,
-        &sim_err,
-    );
-    // The shipped defaults, except that this run may arm the (simulated) rover.
+    let lidar_port = free_port();
+    let lidar = format!("127.0.0.1:{lidar_port}");
+    let meta = dir.join("os0.json");
+    let mut sim_args = vec![
+        "sim",
+        "--scenario",
+        "smoke",
+        "--serve",
+        "--mavlink",
+        &ap,
+        "--out",
+        sim_dir.to_str().unwrap(),
+    ];
+    if ouster_udp {
+        sim_args.extend(["--ouster-udp", &lidar, "--ouster-metadata"]);
+        sim_args.push(meta.to_str().unwrap());
+    }
+    let mut sim = spawn(&sim_args, &sim_out, &sim_err);
+    // The shipped defaults, except that this run may arm the (simulated) rover (and,
+    // with `ouster_udp`, reads the LiDAR's packets once the metadata is written).
+    let mut toml = String::from("[mavlink]\narm = true\n");
+    if ouster_udp {
+        let written = wait_for_text(&sim_err, "metadata to", Duration::from_secs(20));
+        assert!(written, "sim --ouster-udp wrote no metadata");
+        let imu_port = (lidar_port % 60_000) + 1;
+        toml += &format!(
+            "[inputs.lidar]\nkind = \"ouster-udp\"\naddress = \"127.0.0.1\"\n\
+             lidar_port = {lidar_port}\nimu_port = {imu_port}\nmetadata = \"{}\"\n",
+            meta.display()
+        );
+    }
     let cfg = dir.join("arm.toml");
-    std::fs::write(&cfg, "[mavlink]\narm = true\n").unwrap();
+    std::fs::write(&cfg, toml).unwrap();
     let rec = dir.join("rec");
     let run_err = dir.join("run.err");
     let udp = format!("udpout:{ap}");
@@ -236,6 +259,50 @@ fn sim_serve_and_run_follow_the_person_as_two_processes() {
         return;
     }
     let s = serve_and_run("e2e", &[]);
+    assert_followed(&s);
+    let _ = std::fs::remove_dir_all(&s.dir);
+}
+
+/// The LiDAR as the robot's OS0 really arrives: `sim --serve --ouster-udp` sends each
+/// rendered scan as Ouster UDP lidar packets (RNG19_RFL8_SIG16_NIR16, in order over the
+/// scan period) with the metadata it wrote, and `run` decodes them
+/// (`[inputs.lidar] kind = "ouster-udp"`). Asserted as over DDS (the person followed,
+/// the stop, the recording, replay parity), and `run` took in every frame the
+/// simulator sent but the last two (those may leave after `run` was stopped).
+#[test]
+fn sim_serves_the_lidar_as_ouster_udp_and_run_follows() {
+    let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    if !netns::isolate("sim_serves_the_lidar_as_ouster_udp_and_run_follows") {
+        return;
+    }
+    let s = serve_and_run_with("ouster", true, &[]);
+    let sim_log = std::fs::read_to_string(s.dir.join("sim.err")).unwrap();
+    let line = sim_log
+        .lines()
+        .find(|l| l.starts_with("ouster udp: "))
+        .expect("the simulator's Ouster UDP summary");
+    let n: Vec<u64> = line
+        .split_whitespace()
+        .filter_map(|w| w.parse().ok())
+        .collect();
+    let (frames, packets, refused) = (n[0], n[1], n[2]);
+    assert!(frames > 50 && refused == 0, "{line}");
+    assert_eq!(packets, frames * 512 / 16, "{line}: whole frames");
+    let recorded = topic_counts(&s.recording)
+        .get("/ouster/points")
+        .copied()
+        .unwrap_or(0);
+    assert!(
+        recorded + 2 >= frames && recorded <= frames,
+        "run recorded {recorded} clouds of the {frames} frames sent"
+    );
+    assert_followed(&s);
+    let _ = std::fs::remove_dir_all(&s.dir);
+}
+
+/// The person was followed: the progress check, no NaN command, the robot drove; the
+/// scenario's other thresholds asserted only with `SUBTRACK_SERVE_THRESHOLDS=1`.
+fn assert_followed(s: &Served) {
     for name in ["robot kept up", "no NaN commands"] {
         let (ok, detail) = s.check(name);
         assert!(ok, "{name}: {detail}");
@@ -255,7 +322,6 @@ fn sim_serve_and_run_follow_the_person_as_two_processes() {
     } else if !failed.is_empty() {
         println!("known failure, scenario thresholds missed: {failed:?}");
     }
-    let _ = std::fs::remove_dir_all(&s.dir);
 }
 
 /// The `std_msgs/String` texts of `topic`, with their log times (ns).

@@ -12,9 +12,14 @@
 //! sensor's, the pixels the renderer's.
 //!
 //! [`OusterSink`] wraps the sink of the other sensors: each rendered scan becomes one
-//! frame of packets, sent in measurement-id order and spread over the scan period as
-//! the sensor sends them (one period later than a sensor would, since a scan is
-//! rendered whole at its end).
+//! frame of packets, sent in measurement-id order and paced over [`SPREAD`] of the
+//! scan period. A sensor sends each packet as soon as its columns are measured, so its
+//! last packet leaves at the end of the scan; the simulator renders a scan whole at
+//! its end, so pacing the packets over the whole next period would complete every
+//! frame one period late (one served smoke run so: recall 0.43, below its 0.45). Over
+//! a tenth of it (two runs: recall 0.55 and 0.61, every threshold of the scenario met)
+//! the frame completes about when the sensor's would, and the packets still arrive
+//! one by one, not as one burst into the receive buffer.
 
 use crate::harness::{EPOCH_US, TOPIC_POINTS};
 use crate::lidar::LidarConfig;
@@ -190,9 +195,9 @@ impl<S: SensorSink> OusterSink<S> {
         })
     }
 
-    /// The sender's counts so far.
-    pub fn stats(&self) -> &SendStats {
-        &self.stats
+    /// The sender's counts (shared: they grow while it sends).
+    pub fn stats(&self) -> Arc<SendStats> {
+        self.stats.clone()
     }
 
     /// Encodes one cloud (CDR) into the packets of one frame and queues them.
@@ -225,8 +230,11 @@ impl<S: SensorSink> OusterSink<S> {
     }
 }
 
-/// Sends each batch's packets evenly over 95 % of a scan `period` from its instant,
-/// in order (a late batch starts at once, after the one before).
+/// The part of the scan period over which a frame's packets are paced.
+pub const SPREAD: f64 = 0.1;
+
+/// Sends each batch's packets evenly over [`SPREAD`] of a scan `period` from its
+/// instant, in order (a late batch starts at once, after the one before).
 fn send_loop(
     sock: &UdpSocket,
     dest: SocketAddr,
@@ -236,7 +244,7 @@ fn send_loop(
 ) {
     while let Ok((at, packets)) = rx.recv() {
         let n = u32::try_from(packets.len().max(1)).unwrap_or(u32::MAX);
-        let step = period.mul_f64(0.95) / n;
+        let step = period.mul_f64(SPREAD) / n;
         let start = at.max(Instant::now());
         for (k, p) in (0u32..).zip(&packets) {
             let due = start + step * k;

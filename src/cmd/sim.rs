@@ -47,6 +47,31 @@ pub struct Args {
     /// With --serve: seconds to wait for the companion and the subscribers.
     #[arg(long, value_name = "S", default_value_t = 30.0, requires = "serve")]
     wait: f64,
+    /// With --serve: send the LiDAR as the Ouster's own UDP lidar packets to ADDR:PORT
+    /// (default 127.0.0.1:7502, the sensor's `udp_port_lidar`), spread over each scan,
+    /// instead of publishing `/ouster/points`; `subtrack run` reads them with
+    /// `[inputs.lidar] kind = "ouster-udp"` and the metadata of --ouster-metadata.
+    #[arg(
+        long,
+        value_name = "ADDR:PORT",
+        num_args = 0..=1,
+        default_missing_value = "127.0.0.1:7502",
+        requires_all = ["serve", "ouster_metadata"]
+    )]
+    ouster_udp: Option<std::net::SocketAddr>,
+    /// With --ouster-udp: the simulated sensor's metadata JSON is written here before
+    /// anything is served (the run side's `inputs.lidar.metadata`).
+    #[arg(long, value_name = "FILE", requires = "ouster_udp")]
+    ouster_metadata: Option<PathBuf>,
+    /// With --ouster-udp: the packet profile (`udp_profile_lidar`): RNG19_RFL8_SIG16_NIR16,
+    /// RNG19_RFL8_SIG16_NIR16_DUAL, RNG15_RFL8_NIR8 or LEGACY.
+    #[arg(
+        long,
+        value_name = "PROFILE",
+        default_value = "RNG19_RFL8_SIG16_NIR16",
+        requires = "ouster_udp"
+    )]
+    ouster_profile: String,
     /// Folder for run.mcap, report.svg and metrics.json (none written without it).
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
@@ -218,10 +243,19 @@ fn serve(
     let wait = std::time::Duration::try_from_secs_f64(args.wait)
         .map_err(|_| crate::output::usage(format!("--wait {}: must be >= 0", args.wait)))?;
     let env = std::env::var("ROS_DOMAIN_ID").ok();
-    let mut sink = DdsSink(subtrack_live::publish::SensorPublisher::from_env(
+    let dds = DdsSink(subtrack_live::publish::SensorPublisher::from_env(
         env.as_deref(),
     )?);
-    let domain = sink.0.domain_id();
+    let domain = dds.0.domain_id();
+    let mut sent = None;
+    let mut sink: Box<dyn subtrack_hil::serve::SensorSink> = match args.ouster_udp {
+        Some(dest) => {
+            let s = ouster_sink(scn, args, dest, dds)?;
+            sent = Some(s.stats());
+            Box::new(s)
+        }
+        None => Box::new(dds),
+    };
     let linger = std::time::Duration::try_from_secs_f64(args.linger)
         .map_err(|_| crate::output::usage(format!("--linger {}: must be >= 0", args.linger)))?;
     let opts = subtrack_hil::serve::ServeOptions {
@@ -243,12 +277,62 @@ fn serve(
         errln!("scenario over; the autopilot answers until the companion is quiet");
     };
     let (out, after) =
-        subtrack_hil::serve::run_served(scn, &opts, &mut sink, args.out.as_deref(), &mut done)
+        subtrack_hil::serve::run_served(scn, &opts, sink.as_mut(), args.out.as_deref(), &mut done)
             .with_context(|| format!("serving {}", scn.name))?;
+    drop(sink); // the Ouster sender finishes its queue
+    if let Some(s) = sent {
+        use std::sync::atomic::Ordering::Relaxed;
+        errln!(
+            "ouster udp: {} frames, {} packets sent, {} refused by the socket",
+            s.frames.load(Relaxed),
+            s.packets.load(Relaxed),
+            s.send_errors.load(Relaxed)
+        );
+    }
     errln!(
         "afterwards: autopilot custom mode 0x{:08x}, {}",
         after.custom_mode,
         if after.armed { "armed" } else { "disarmed" }
     );
     Ok(out)
+}
+
+/// The LiDAR of `sim --serve --ouster-udp`: the simulated sensor's metadata written
+/// first (beside its target, then renamed), its packets sent to `dest`; the other
+/// sensors go to `dds`.
+fn ouster_sink(
+    scn: &subtrack_hil::scenario::Scenario,
+    args: &Args,
+    dest: std::net::SocketAddr,
+    dds: DdsSink,
+) -> anyhow::Result<subtrack_hil::ouster::OusterSink<DdsSink>> {
+    use subtrack_perception::ouster::Profile;
+    let profile = Profile::from_name(&args.ouster_profile).ok_or_else(|| {
+        let names: Vec<&str> = Profile::ALL.iter().map(|p| p.name()).collect();
+        crate::output::usage(format!(
+            "--ouster-profile {}: expected one of {}",
+            args.ouster_profile,
+            names.join(", ")
+        ))
+    })?;
+    let path = args
+        .ouster_metadata
+        .as_ref()
+        .context("--ouster-udp needs --ouster-metadata FILE")?;
+    // A sensor draws a new init_id at each start; the simulated one from the seed.
+    let init_id = ((args.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 40) as u32) | 1;
+    let meta = subtrack_hil::ouster::sim_metadata(&scn.lidar, profile, dest.port(), init_id);
+    let mut part = path.clone().into_os_string();
+    part.push(".part");
+    let part = PathBuf::from(part);
+    std::fs::write(&part, subtrack_hil::ouster::sim_metadata_json(&meta))
+        .with_context(|| format!("writing {}", part.display()))?;
+    std::fs::rename(&part, path).with_context(|| format!("writing {}", path.display()))?;
+    errln!(
+        "wrote the simulated OS0's metadata to {}; its lidar packets ({}) go to udp {dest}",
+        path.display(),
+        profile.name()
+    );
+    subtrack_hil::ouster::OusterSink::new(dds, meta, scn.lidar.rate_hz, dest)
+        .with_context(|| format!("the Ouster UDP socket for {dest}"))
 }
