@@ -93,6 +93,8 @@ fn the_os_lidar_variant_tracks_exactly_as_the_os_sensor_fixture() {
     assert!(sa.is_clean() && sb.is_clean(), "{sa}\n{sb}");
     assert_eq!(sa.lidar_frame, Some(("os_sensor".into(), false)));
     assert_eq!(sb.lidar_frame, Some(("os_lidar".into(), true)), "{sb}");
+    assert_eq!(sa.camera_frame, Some(("event_camera".into(), false)));
+    assert_eq!(sb.camera_frame, Some(("event_camera".into(), true)), "{sb}");
     assert!(sa.warnings.is_empty(), "{:?}", sa.warnings);
     assert!(sb.warnings.is_empty(), "{:?}", sb.warnings);
     assert!(ta.len() >= 17, "{} targets", ta.len());
@@ -164,4 +166,43 @@ fn a_cloud_layout_unlike_the_configured_lidar_is_a_warning() {
         ..config()
     };
     assert!(replay(&sensor, &cfg).0.warnings.is_empty());
+}
+
+/// Track positions of two replays agree to float rounding, cycle by cycle.
+fn same_tracks(a: &[(u64, [f64; 3])], b: &[(u64, [f64; 3])]) -> bool {
+    a.len() == b.len()
+        && a.iter().zip(b).all(|((t1, p1), (t2, p2))| {
+            t1 == t2 && (0..3).map(|i| (p1[i] - p2[i]).powi(2)).sum::<f64>().sqrt() <= 1e-3
+        })
+}
+
+#[test]
+fn the_camera_is_placed_by_the_logs_transforms_over_a_wrong_configured_mount() {
+    // The configured camera 12° off and 10 cm aside from where the log's /tf_static
+    // (and the rendering) put it.
+    let mut wrong = config();
+    wrong.fusion.rig.camera.yaw += 12f32.to_radians();
+    wrong.fusion.rig.camera.translation.y += 0.10;
+    let lidar = variant();
+    let (right, t_right) = replay(&lidar, &config());
+    let (s, t) = replay(&lidar, &wrong);
+    let w = s
+        .warnings
+        .iter()
+        .find(|w| w.contains("places the camera frame `event_camera`"))
+        .unwrap_or_else(|| panic!("{:?}", s.warnings));
+    assert!(w.contains("[camera]") && w.contains("12.0"), "{w}");
+    assert_eq!(s.camera_frame, Some(("event_camera".into(), true)));
+    assert_eq!((s.fused, s.cases), (right.fused, right.cases), "{s}");
+    assert!(same_tracks(&t, &t_right));
+    // Without transforms for the camera the same wrong mount changes the tracking:
+    // the mount matters, so the log's transforms were what placed it above.
+    let sensor = std::fs::read(dir().join("person_walk.mcap")).unwrap();
+    let (a, ta) = replay(&sensor, &config());
+    let (b, tb) = replay(&sensor, &wrong);
+    assert_eq!(b.camera_frame, Some(("event_camera".into(), false)));
+    assert!(
+        (a.fused, a.cases) != (b.fused, b.cases) || !same_tracks(&ta, &tb),
+        "the wrong camera mount changed nothing: {a}\n{b}"
+    );
 }

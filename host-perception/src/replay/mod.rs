@@ -30,6 +30,7 @@ use std::io::{IsTerminal, Read, Seek, Write};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
+use subtrack_core::frames::SensorRig;
 use subtrack_core::{Pose2, TimeUs};
 use thiserror::Error;
 
@@ -214,6 +215,9 @@ pub struct Summary {
     /// Where the LiDAR was placed from: the clouds' frame and whether the log's
     /// transforms or the configuration gave its mount.
     pub lidar_frame: Option<(String, bool)>,
+    /// Where the camera was placed from: the events' frame and whether the log's
+    /// transforms or the configuration gave its mount.
+    pub camera_frame: Option<(String, bool)>,
     /// What a user should know about (frames disagreeing, a cloud layout unlike the
     /// configuration's); the replay went on.
     pub warnings: Vec<String>,
@@ -300,6 +304,14 @@ impl std::fmt::Display for Summary {
                 "the configuration's [lidar] mount"
             };
             writeln!(f, "clouds in `{frame}`, placed by {from}")?;
+        }
+        if let Some((frame, logged)) = &self.camera_frame {
+            let from = if *logged {
+                "the log's /tf_static"
+            } else {
+                "the configuration's [camera] mount"
+            };
+            writeln!(f, "events in `{frame}`, placed by {from}")?;
         }
         for w in &self.warnings {
             writeln!(f, "WARNING: {w}")?;
@@ -478,7 +490,9 @@ pub fn replay_with<R: Read + Seek, W: Write + Seek, E: EventSource, C: Controlle
         json,
         bag,
         tf: tf::StaticTf::default(),
-        rig_resolved: false,
+        cloud_frame: None,
+        camera_frame: None,
+        rig: config.fusion.rig,
         layout_warned: false,
         node: FusionNode::new(config.fusion.clone(), events, controller)?,
         writer: McapLogWriter::new(out, "")?,
@@ -584,7 +598,11 @@ struct Run<'a, W: Write + Seek, E: EventSource, C: Controller> {
     cycles: Vec<CycleOutput>,
     config: &'a ReplayConfig,
     tf: tf::StaticTf,
-    rig_resolved: bool,
+    /// The frames of the first cloud and the first event packet, once seen.
+    cloud_frame: Option<String>,
+    camera_frame: Option<String>,
+    /// The rig the node runs with.
+    rig: SensorRig,
     layout_warned: bool,
     json: Option<(
         &'a std::path::PathBuf,
@@ -742,6 +760,7 @@ impl<W: Write + Seek, E: EventSource, C: Controller> Run<'_, W, E, C> {
         if topic == config.events_topic && schema == schemas::EVENT_PACKET {
             let p = EventPacket::decode(data).map_err(|e| format!("EventPacket: {e}"))?;
             self.summary.times.decode += td.elapsed();
+            self.place_camera(&p.header.frame_id)?;
             let tw = Instant::now();
             self.out_writer
                 .observe_events(stamp_us(&p.header, msg.log_time), &p);
@@ -802,22 +821,14 @@ impl<W: Write + Seek, E: EventSource, C: Controller> Run<'_, W, E, C> {
 }
 
 impl<W: Write + Seek, E: EventSource, C: Controller> Run<'_, W, E, C> {
-    /// At the first cloud: places the LiDAR from the log's transforms to its frame (or
-    /// keeps the configuration's mount); checks every cloud's layout against the
-    /// configured LiDAR's, warning once.
+    /// At the first cloud: places the LiDAR (and the camera, if an event packet came
+    /// first) from the log's transforms ([`tf::resolve_rig`]); checks every cloud's
+    /// layout against the configured LiDAR's, warning once.
     fn place_lidar(&mut self, c: &PointCloud2<'_>) -> Result<(), String> {
         let config = self.config;
-        if !self.rig_resolved {
-            self.rig_resolved = true;
-            let frame = c.header.frame_id.as_str();
-            let (rig, warnings) =
-                tf::resolve_rig(&config.fusion.rig, &self.tf, &config.robot_frame, frame);
-            let logged = self.tf.lookup(&config.robot_frame, frame).is_some();
-            self.summary.lidar_frame = Some((frame.to_owned(), logged));
-            self.summary.warnings.extend(warnings);
-            if logged {
-                self.node.set_rig(rig).map_err(|e| e.to_string())?;
-            }
+        if self.cloud_frame.is_none() {
+            self.cloud_frame = Some(c.header.frame_id.clone());
+            self.resolve_rig()?;
         }
         if let Some((channels, columns)) = config.lidar_layout
             && (c.height, c.width) != (channels, columns)
@@ -830,6 +841,47 @@ impl<W: Write + Seek, E: EventSource, C: Controller> Run<'_, W, E, C> {
                  configured column spacing)",
                 config.cloud_topic, c.height, c.width
             ));
+        }
+        Ok(())
+    }
+}
+
+impl<W: Write + Seek, E: EventSource, C: Controller> Run<'_, W, E, C> {
+    /// At the first event packet: notes the camera's frame, and places the camera from
+    /// the log's transforms if the LiDAR is placed already (else that happens at the
+    /// first cloud). A rig that changes resets the node's tracker.
+    fn place_camera(&mut self, frame: &str) -> Result<(), String> {
+        if self.camera_frame.is_some() {
+            return Ok(());
+        }
+        self.camera_frame = Some(frame.to_owned());
+        match self.cloud_frame {
+            Some(_) => self.resolve_rig(),
+            None => Ok(()),
+        }
+    }
+
+    /// The rig from the log's transforms to the frames seen so far (the configuration's
+    /// mounts where it has none), given to the node when it changed.
+    fn resolve_rig(&mut self) -> Result<(), String> {
+        let config = self.config;
+        let Some(cloud) = self.cloud_frame.as_deref() else {
+            return Ok(());
+        };
+        let camera = self.camera_frame.as_deref();
+        let robot = config.robot_frame.as_str();
+        let (rig, warnings) = tf::resolve_rig(&config.fusion.rig, &self.tf, robot, cloud, camera);
+        let placed = |f: &str| (f.to_owned(), self.tf.lookup(robot, f).is_some());
+        self.summary.lidar_frame = Some(placed(cloud));
+        self.summary.camera_frame = camera.map(placed);
+        for w in warnings {
+            if !self.summary.warnings.contains(&w) {
+                self.summary.warnings.push(w);
+            }
+        }
+        if rig != self.rig {
+            self.rig = rig;
+            self.node.set_rig(rig).map_err(|e| e.to_string())?;
         }
         Ok(())
     }

@@ -66,7 +66,8 @@ pub enum LidarFrame {
     OsSensor,
     /// `os_lidar` (x towards the connector, 180° from `os_sensor`, origin
     /// [`OS0_LIDAR_Z_M`] above it), with `/tf_static` (`base_link → os_sensor →
-    /// os_lidar`, `base_link → camera`) as ouster-ros and the camera driver publish it.
+    /// os_lidar`, `base_link →` [`EVENTS_FRAME`]) as ouster-ros and the camera driver
+    /// publish it.
     OsLidarWithTf,
 }
 
@@ -130,6 +131,10 @@ impl Default for SceneParams {
 
 /// The topic of the static transforms.
 pub const TF_STATIC_TOPIC: &str = "/tf_static";
+
+/// The event packets' `frame_id` (metavision_driver's default), which the log's
+/// `/tf_static` places as the camera's optical frame.
+pub const EVENTS_FRAME: &str = "event_camera";
 
 /// Height of the vest bands' lower and upper edges above the floor, m.
 pub const BANDS: [(f64, f64); 2] = [(1.10, 1.20), (1.35, 1.45)];
@@ -515,7 +520,7 @@ pub fn write_scene<W: Write + Seek>(
         }
         let stamp_us = p.t0_us + (t_first - cam0);
         let pkt = EventPacket {
-            header: Header::new(stamp_us * 1_000, "event_camera"),
+            header: Header::new(stamp_us * 1_000, EVENTS_FRAME),
             height: u32::from(height),
             width: u32::from(width),
             seq,
@@ -551,7 +556,13 @@ pub fn write_scene<W: Write + Seek>(
     if p.lidar_frame == LidarFrame::OsLidarWithTf {
         // Latched at the start of the recording, as `ros2 bag record` keeps it.
         let tree = super::writer::FrameTree::new("odom", "base_link", *rig);
-        let tf = super::writer::FrameTree::ros(&tree.statics(), p.t0_us * 1_000);
+        let mut statics = tree.statics();
+        for t in &mut statics {
+            if t.child == super::writer::frame::CAMERA {
+                t.child = EVENTS_FRAME.to_owned();
+            }
+        }
+        let tf = super::writer::FrameTree::ros(&statics, p.t0_us * 1_000);
         log.write_cdr(
             TF_STATIC_TOPIC,
             crate::ros::schemas::TF_MESSAGE,

@@ -8,10 +8,11 @@
 //! `os_sensor → os_lidar`. When the log holds a chain of static transforms from the
 //! robot frame to the clouds' frame, that chain is the LiDAR mount; the configuration's
 //! `[lidar]` mount (which describes `os_sensor`) applies only when it does not, and a
-//! disagreement between the two is a warning naming both. The camera stays where the
-//! configuration puts it on the robot (its mount is relative to the configured LiDAR
-//! mount), re-expressed relative to the clouds' frame, so a flipped `os_lidar` needs no
-//! flipped camera mount.
+//! disagreement between the two is a warning naming both. The camera likewise: when the
+//! log places the events' frame (`EventPacket.header.frame_id`), that is the camera's
+//! mount; else it stays where the configuration puts it on the robot. Either way it is
+//! re-expressed relative to the clouds' frame, so a flipped `os_lidar` needs no flipped
+//! camera mount.
 
 use crate::ros::{CdrError, CdrReader};
 use subtrack_core::frames::{CameraMount, LidarMount, SensorRig};
@@ -152,32 +153,76 @@ impl StaticTf {
     }
 }
 
-/// The rig for clouds in `cloud_frame`: the log's transforms when they place that frame
-/// in `robot_frame`, else `config` unchanged; with a warning when the two disagree (by
-/// more than 5 mm or 0.5°), or when the clouds are in `os_lidar` and the log has no
-/// transform for it.
+/// The rig for clouds in `cloud_frame` and events in `camera_frame`: each sensor where
+/// the log's transforms place its frame in `robot_frame`, else where `config` puts it;
+/// with a warning when the two disagree (by more than 5 mm or 0.5°), or when the clouds
+/// are in `os_lidar` and the log has no transform for it.
 pub fn resolve_rig(
     config: &SensorRig,
     tf: &StaticTf,
     robot_frame: &str,
     cloud_frame: &str,
+    camera_frame: Option<&str>,
 ) -> (SensorRig, Vec<String>) {
     let mut warnings = Vec::new();
-    let Some(cloud) = tf.lookup(robot_frame, cloud_frame) else {
-        if cloud_frame.trim_start_matches('/') == "os_lidar" {
-            warnings.push(format!(
-                "the clouds are in `os_lidar` (x axis towards the connector, 180° from \
-                 `os_sensor`), but the log has no /tf_static from `{robot_frame}` to it: the \
-                 [lidar] mount (yaw {:.1}°) is taken as os_lidar's",
-                config.lidar.yaw.to_degrees()
-            ));
-        }
+    let logged_cloud = tf.lookup(robot_frame, cloud_frame);
+    let logged_camera = camera_frame.and_then(|f| Some((f, tf.lookup(robot_frame, f)?)));
+    if logged_cloud.is_none() && logged_camera.is_none() {
+        warn_unplaced_os_lidar(config, robot_frame, cloud_frame, &mut warnings);
         return (*config, warnings);
+    }
+    let lidar = match logged_cloud {
+        Some(cloud) => lidar_from_log(config, tf, robot_frame, cloud_frame, &cloud, &mut warnings),
+        None => {
+            warn_unplaced_os_lidar(config, robot_frame, cloud_frame, &mut warnings);
+            config.lidar
+        }
     };
-    let lidar = LidarMount {
-        translation: Point3::new(cloud.t[0] as f32, cloud.t[1] as f32, cloud.t[2] as f32),
-        yaw: cloud.yaw() as f32,
+    let camera = match logged_camera {
+        Some((frame, cam)) => {
+            camera_from_log(config, &lidar, robot_frame, frame, &cam, &mut warnings)
+        }
+        None => camera_in(
+            &lidar,
+            config.camera_origin_in_robot(),
+            config.lidar.yaw + config.camera.yaw,
+        ),
     };
+    let rig = SensorRig {
+        intrinsics: config.intrinsics,
+        camera,
+        lidar,
+    };
+    (rig, warnings)
+}
+
+/// Warns when the clouds are in `os_lidar` but the log does not place that frame.
+fn warn_unplaced_os_lidar(
+    config: &SensorRig,
+    robot_frame: &str,
+    cloud_frame: &str,
+    warnings: &mut Vec<String>,
+) {
+    if cloud_frame.trim_start_matches('/') == "os_lidar" {
+        warnings.push(format!(
+            "the clouds are in `os_lidar` (x axis towards the connector, 180° from \
+             `os_sensor`), but the log has no /tf_static from `{robot_frame}` to it: the \
+             [lidar] mount (yaw {:.1}°) is taken as os_lidar's",
+            config.lidar.yaw.to_degrees()
+        ));
+    }
+}
+
+/// The LiDAR mount the log gives for the clouds' frame (`cloud` in the robot frame),
+/// warning when it is tilted or disagrees with the configured mount.
+fn lidar_from_log(
+    config: &SensorRig,
+    tf: &StaticTf,
+    robot_frame: &str,
+    cloud_frame: &str,
+    cloud: &Rigid,
+    warnings: &mut Vec<String>,
+) -> LidarMount {
     if cloud.tilt() > 2f64.to_radians() {
         warnings.push(format!(
             "`{cloud_frame}` is tilted {:.1}° in `{robot_frame}`: only its yaw is used",
@@ -186,48 +231,131 @@ pub fn resolve_rig(
     }
     // The configured mount describes os_sensor when the log has it, else the clouds' frame.
     let (name, logged) = match tf.lookup(robot_frame, "os_sensor") {
-        Some(s) => ("os_sensor", s),
-        None => (cloud_frame, cloud),
+        Some(s) => (String::from("os_sensor"), s),
+        None => (cloud_frame.to_owned(), *cloud),
     };
     let c = config.lidar;
-    let dt = ((logged.t[0] - f64::from(c.translation.x)).powi(2)
-        + (logged.t[1] - f64::from(c.translation.y)).powi(2)
-        + (logged.t[2] - f64::from(c.translation.z)).powi(2))
+    let what = format!("`{name}`");
+    warn_if_unlike(
+        warnings,
+        robot_frame,
+        &what,
+        "[lidar]",
+        &logged,
+        c.translation,
+        c.yaw,
+    );
+    LidarMount {
+        translation: Point3::new(cloud.t[0] as f32, cloud.t[1] as f32, cloud.t[2] as f32),
+        yaw: cloud.yaw() as f32,
+    }
+}
+
+/// The camera mount relative to `lidar` for a camera whose frame the log places at
+/// `cam` in the robot frame, warning when it is tilted or rolled, or disagrees with
+/// the configured mount.
+///
+/// A frame named `*optical*` is an optical frame (z along the optical axis, x right,
+/// y down: REP 103 and `sensor_msgs/CameraInfo`); so is any frame whose z axis is
+/// level. A frame whose z axis points up is a body frame (x along the optical axis).
+fn camera_from_log(
+    config: &SensorRig,
+    lidar: &LidarMount,
+    robot_frame: &str,
+    frame: &str,
+    cam: &Rigid,
+    warnings: &mut Vec<String>,
+) -> CameraMount {
+    let up = rotate(cam.q, [0.0, 0.0, 1.0])[2];
+    let optical = frame.contains("optical") || up.abs() < std::f64::consts::FRAC_1_SQRT_2;
+    let (forward, right) = if optical {
+        (
+            rotate(cam.q, [0.0, 0.0, 1.0]),
+            rotate(cam.q, [1.0, 0.0, 0.0]),
+        )
+    } else {
+        (
+            rotate(cam.q, [1.0, 0.0, 0.0]),
+            rotate(cam.q, [0.0, -1.0, 0.0]),
+        )
+    };
+    let tilt = forward[2].clamp(-1.0, 1.0).asin().abs();
+    let roll = right[2].clamp(-1.0, 1.0).asin().abs();
+    if tilt > 2f64.to_radians() || roll > 2f64.to_radians() {
+        warnings.push(format!(
+            "the camera frame `{frame}` is tilted {:.1}° and rolled {:.1}° in \
+             `{robot_frame}`: only the yaw of its optical axis is used",
+            tilt.to_degrees(),
+            roll.to_degrees()
+        ));
+    }
+    let yaw = forward[1].atan2(forward[0]);
+    let c = config.camera_origin_in_robot();
+    let logged = Rigid {
+        t: cam.t,
+        q: [0.0, 0.0, (yaw * 0.5).sin(), (yaw * 0.5).cos()],
+    };
+    let what = format!("the camera frame `{frame}`");
+    let configured_yaw = config.lidar.yaw + config.camera.yaw;
+    warn_if_unlike(
+        warnings,
+        robot_frame,
+        &what,
+        "[camera]",
+        &logged,
+        c,
+        configured_yaw,
+    );
+    let origin = Point3::new(cam.t[0] as f32, cam.t[1] as f32, cam.t[2] as f32);
+    camera_in(lidar, origin, yaw as f32)
+}
+
+/// A camera at `origin` (robot frame) whose optical axis has yaw `yaw` in the robot
+/// frame, expressed relative to `lidar`.
+fn camera_in(lidar: &LidarMount, origin: Point3, yaw: f32) -> CameraMount {
+    let d = Point3::new(
+        origin.x - lidar.translation.x,
+        origin.y - lidar.translation.y,
+        origin.z - lidar.translation.z,
+    );
+    let (s, co) = (-lidar.yaw).sin_cos();
+    CameraMount {
+        translation: Point3::new(co * d.x - s * d.y, s * d.x + co * d.y, d.z),
+        yaw: wrap_angle(yaw - lidar.yaw),
+    }
+}
+
+/// Warns, naming both, when the log places `what` more than 5 mm or 0.5° away from
+/// where the configuration's `section` (origin `at`, yaw `yaw` in the robot frame) does.
+fn warn_if_unlike(
+    warnings: &mut Vec<String>,
+    robot_frame: &str,
+    what: &str,
+    section: &str,
+    logged: &Rigid,
+    at: Point3,
+    yaw: f32,
+) {
+    let dt = ((logged.t[0] - f64::from(at.x)).powi(2)
+        + (logged.t[1] - f64::from(at.y)).powi(2)
+        + (logged.t[2] - f64::from(at.z)).powi(2))
     .sqrt();
-    let dyaw = f64::from(wrap_angle((logged.yaw() - f64::from(c.yaw)) as f32)).abs();
+    let dyaw = f64::from(wrap_angle((logged.yaw() - f64::from(yaw)) as f32)).abs();
     if dt > 0.005 || dyaw > 0.5f64.to_radians() {
         warnings.push(format!(
-            "the log's /tf_static places `{name}` at ({:.3}, {:.3}, {:.3}) m, yaw {:.1}° in \
-             `{robot_frame}`; the configuration's [lidar] mount says ({:.3}, {:.3}, {:.3}) m, \
-             yaw {:.1}°: the log's transforms are used",
+            "the log's /tf_static places {what} at ({:.3}, {:.3}, {:.3}) m, yaw {:.1}° in \
+             `{robot_frame}`; the configuration's {section} mount says ({:.3}, {:.3}, \
+             {:.3}) m, yaw {:.1}°: the log's transforms are used",
             logged.t[0],
             logged.t[1],
             logged.t[2],
             logged.yaw().to_degrees(),
-            c.translation.x,
-            c.translation.y,
-            c.translation.z,
-            c.yaw.to_degrees()
+            at.x,
+            at.y,
+            at.z,
+            yaw.to_degrees()
         ));
     }
-    // The camera where the configuration puts it on the robot, relative to the clouds.
-    let cam = config.camera_origin_in_robot();
-    let d = Point3::new(
-        cam.x - lidar.translation.x,
-        cam.y - lidar.translation.y,
-        cam.z - lidar.translation.z,
-    );
-    let (s, co) = (-lidar.yaw).sin_cos();
-    let camera = CameraMount {
-        translation: Point3::new(co * d.x - s * d.y, s * d.x + co * d.y, d.z),
-        yaw: wrap_angle(config.lidar.yaw + config.camera.yaw - lidar.yaw),
-    };
-    let rig = SensorRig {
-        intrinsics: config.intrinsics,
-        camera,
-        lidar,
-    };
-    (rig, warnings)
 }
 
 #[cfg(test)]
@@ -268,5 +396,67 @@ mod tests {
         });
         assert!((p.t[0] + 1.9).abs() < 1e-9, "{p:?}");
         assert!(tf.lookup("base_link", "camera").is_none());
+    }
+    fn rig_with_camera(frame: &str, rotation: [f64; 4]) -> (SensorRig, Vec<String>) {
+        let tf = StaticTf {
+            transforms: vec![
+                Transform {
+                    parent: "base_link".into(),
+                    child: "os_sensor".into(),
+                    translation: [0.1, 0.0, 0.55],
+                    rotation: yaw_q(0.0),
+                },
+                Transform {
+                    parent: "base_link".into(),
+                    child: frame.into(),
+                    translation: [0.12, 0.02, 0.47],
+                    rotation,
+                },
+            ],
+        };
+        let config = subtrack_core::frames::PAPER_RIG;
+        resolve_rig(&config, &tf, "base_link", "os_sensor", Some(frame))
+    }
+
+    #[test]
+    fn camera_frames_optical_or_body_give_the_optical_axis_yaw() {
+        let yaw = 30f64.to_radians();
+        // REP 103's optical axes (z forward, x right, y down) in a body frame.
+        let optical = quat_mul(yaw_q(yaw), [-0.5, 0.5, -0.5, 0.5]);
+        for (frame, q) in [
+            ("event_camera_optical_frame", optical),
+            ("event_camera", optical),
+            ("camera_link", yaw_q(yaw)),
+        ] {
+            let (rig, warnings) = rig_with_camera(frame, q);
+            assert!(
+                (f64::from(rig.camera.yaw) - yaw).abs() < 1e-5,
+                "{frame}: {:?}",
+                rig.camera
+            );
+            let t = rig.camera.translation;
+            assert!(
+                (t.x - 0.02).abs() < 1e-6 && (t.y - 0.02).abs() < 1e-6 && (t.z + 0.08).abs() < 1e-6,
+                "{t:?}"
+            );
+            // The paper rig's camera faces forward: 30° off is a warning naming both.
+            assert!(
+                warnings
+                    .iter()
+                    .any(|w| w.contains(frame) && w.contains("30.0")),
+                "{warnings:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_tilted_camera_frame_is_a_warning() {
+        let pitch = 10f64.to_radians();
+        let q = [0.0, (pitch * 0.5).sin(), 0.0, (pitch * 0.5).cos()];
+        let (_, warnings) = rig_with_camera("camera_link", q);
+        assert!(
+            warnings.iter().any(|w| w.contains("tilted 10.0")),
+            "{warnings:?}"
+        );
     }
 }
