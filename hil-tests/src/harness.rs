@@ -371,8 +371,12 @@ enum Plant {
 /// The vehicle one tick under `ap`'s commanded velocity (zero outside OFFBOARD); true
 /// while under offboard control.
 fn drive(ap: &mut SimAutopilot, vehicle: &mut Vehicle, odom: &mut Odometry, t_us: u64) -> bool {
+    drive_with(ap.commanded_velocity(t_us), vehicle, odom)
+}
+
+/// The vehicle one tick under `cmd` (zero when `None`); true while commanded.
+fn drive_with(cmd: Option<VelocityCommand>, vehicle: &mut Vehicle, odom: &mut Odometry) -> bool {
     let dt = TICK_US as f64 * 1e-6;
-    let cmd = ap.commanded_velocity(t_us);
     let c = cmd.unwrap_or_default();
     vehicle.step(f64::from(c.v), f64::from(c.omega), dt);
     odom.step(vehicle.v, vehicle.omega, dt);
@@ -472,7 +476,7 @@ impl Plant {
             } => drive(&mut mav.ap, vehicle, odom, t_us),
             Plant::Served {
                 ap, vehicle, odom, ..
-            } => drive(ap.autopilot(), vehicle, odom, t_us),
+            } => drive_with(ap.commanded_velocity(t_us), vehicle, odom),
             Plant::External {
                 bridge,
                 origin,

@@ -14,6 +14,7 @@ use std::io;
 use std::net::{SocketAddr, UdpSocket};
 use std::path::Path;
 use std::time::{Duration, Instant};
+use subtrack_bridge::VelocityCommand;
 use subtrack_bridge::link::{PoseFix, PoseSource};
 use subtrack_bridge::sim::{SimAutopilot, SimConfig, SimFirmware};
 use subtrack_core::Pose2;
@@ -48,13 +49,92 @@ pub struct ServedAutopilot {
     fix: Option<PoseFix>,
     /// Ticks that started late (rendering slower than real time), and the worst lag.
     late: (u64, Duration),
-    /// When the companion last sent a datagram.
+    /// When the companion last sent a datagram (or, to a ROS base, a Twist).
     heard: Option<Instant>,
     /// The last tick's time, µs.
     t_us: u64,
+    /// `Some`: a ROS base driver drives the vehicle instead of the simulated autopilot.
+    base: Option<RosBase>,
+}
+
+/// A ROS base driver's Twist subscription while serving (the CLI reads
+/// `geometry_msgs/msg/Twist` over DDS; this crate stays free of DDS).
+pub trait TwistSource {
+    /// The Twists received since the last call, oldest first, as (linear.x, angular.z):
+    /// the two fields a differential base obeys. `Err` says what could not be read.
+    fn take(&mut self) -> Result<Vec<(f64, f64)>, String>;
+}
+
+/// The simulated ROS base driver, written from p2os's `cmdvel_cb` (p2os_driver/src/
+/// p2os.cc): it obeys linear.x and angular.z of the last Twist and keeps it until the next
+/// one, with no timeout of its own (p2os even re-sends an unchanged speed to the wheels
+/// every 2 s). Only the companion's zero twists stop it.
+pub struct RosBase {
+    source: Box<dyn TwistSource>,
+    last: Option<VelocityCommand>,
+    received: u64,
+    zeros: u64,
+}
+
+/// What the simulated ROS base saw.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BaseReport {
+    /// Twists received.
+    pub received: u64,
+    /// Of them, all-zero ones.
+    pub zeros: u64,
+    /// The command it was left with.
+    pub last: Option<VelocityCommand>,
+}
+
+impl RosBase {
+    /// Takes the Twists that came; the last one is the command from now on.
+    fn poll(&mut self) -> Result<bool, SimError> {
+        let got = self.source.take().map_err(SimError::Link)?;
+        for &(v, omega) in &got {
+            self.received += 1;
+            self.zeros += u64::from(v == 0.0 && omega == 0.0);
+            self.last = Some(VelocityCommand {
+                v: v as f32,
+                omega: omega as f32,
+            });
+        }
+        Ok(!got.is_empty())
+    }
 }
 
 impl ServedAutopilot {
+    /// A simulated ROS base driver fed by `source` instead of the simulated autopilot
+    /// (no MAVLink: the socket is an unused ephemeral one on 127.0.0.1).
+    pub fn ros_base(source: Box<dyn TwistSource>) -> Result<Self, SimError> {
+        let mut s = Self::bind(SocketAddr::from(([127, 0, 0, 1], 0)), SimFirmware::Px4Rover)?;
+        s.base = Some(RosBase {
+            source,
+            last: None,
+            received: 0,
+            zeros: 0,
+        });
+        Ok(s)
+    }
+
+    /// The velocity the vehicle follows at `t_us`: the ROS base's last Twist, or the
+    /// simulated autopilot's command (`None`: not under offboard control).
+    pub(crate) fn commanded_velocity(&mut self, t_us: u64) -> Option<VelocityCommand> {
+        match &self.base {
+            Some(b) => b.last,
+            None => self.ap.commanded_velocity(t_us),
+        }
+    }
+
+    /// What the ROS base saw (`None` when serving the simulated autopilot).
+    pub fn base_report(&self) -> Option<BaseReport> {
+        self.base.as_ref().map(|b| BaseReport {
+            received: b.received,
+            zeros: b.zeros,
+            last: b.last,
+        })
+    }
+
     /// Binds `addr` for the simulated `firmware`.
     pub fn bind(addr: SocketAddr, firmware: SimFirmware) -> Result<Self, SimError> {
         let sock = UdpSocket::bind(addr).map_err(|source| SimError::Io {
@@ -75,6 +155,7 @@ impl ServedAutopilot {
             late: (0, Duration::ZERO),
             heard: None,
             t_us: 0,
+            base: None,
         })
     }
 
@@ -148,6 +229,11 @@ impl ServedAutopilot {
             }
             std::thread::sleep((due - now).min(Duration::from_millis(1)));
         }
+        if let Some(b) = self.base.as_mut()
+            && b.poll()?
+        {
+            self.heard = Some(Instant::now());
+        }
         for frame in self.ap.poll(t_us) {
             if let Some(p) = self.peer {
                 // A companion gone for a moment loses datagrams, as over a radio.
@@ -164,14 +250,13 @@ impl ServedAutopilot {
         Ok(())
     }
 
-    /// The simulated autopilot (its commanded velocity drives the vehicle).
-    pub(crate) fn autopilot(&mut self) -> &mut SimAutopilot {
-        &mut self.ap
-    }
-
-    /// Whether the autopilot is in its offboard drive mode.
+    /// Whether the autopilot is in its offboard drive mode (a ROS base: since its first
+    /// Twist; it has no modes).
     pub(crate) fn in_drive_mode(&self) -> bool {
-        self.ap.in_drive_mode()
+        match &self.base {
+            Some(b) => b.last.is_some(),
+            None => self.ap.in_drive_mode(),
+        }
     }
 
     /// The robot's latest pose fix (the wheel odometry, at 50 Hz).
@@ -260,4 +345,30 @@ pub fn run_served(
         }
     };
     Ok((out, Afterwards { custom_mode, armed }))
+}
+
+/// Like [`run_served`], with a simulated ROS base driver ([`RosBase`]) fed by `source`
+/// in place of the simulated PX4: the companion (`subtrack run` with `[autopilot] kind =
+/// "ros2-cmd-vel"`) drives the vehicle with Twists. Starts once `sink`'s consumers are
+/// ready; after the scenario the base keeps listening until no Twist came for 1 s (or
+/// `opts.linger` passes), so that the companion's stop is seen; returns what the base saw.
+pub fn run_served_base(
+    scn: &Scenario,
+    opts: &ServeOptions,
+    source: Box<dyn TwistSource>,
+    sink: &mut dyn SensorSink,
+    dir: Option<&Path>,
+    done: &mut dyn FnMut(&RunOutcome),
+) -> Result<(RunOutcome, BaseReport), SimError> {
+    let ap = ServedAutopilot::ros_base(source)?;
+    sink.prepare(&harness::SENSOR_TOPICS, opts.wait)
+        .map_err(|e| SimError::Link(format!("sensor consumers: {e}")))?;
+    let mut slot = Some(ap);
+    let out = harness::run_served_with(scn, opts.seed, &mut slot, sink, dir)?;
+    done(&out);
+    let lost = || SimError::Link("the served base was not handed back".into());
+    let ap = slot.as_mut().ok_or_else(lost)?;
+    ap.linger(opts.linger, Duration::from_secs(1))?;
+    let report = ap.base_report().ok_or_else(lost)?;
+    Ok((out, report))
 }

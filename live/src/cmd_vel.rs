@@ -20,8 +20,8 @@ use std::sync::{Arc, Mutex, PoisonError};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 use subtrack_bridge::VelocityCommand;
-use subtrack_dds::RawPublisher;
-use subtrack_perception::ros::Twist;
+use subtrack_dds::{DdsNode, Qos, RawPublisher, RawSubscription};
+use subtrack_perception::ros::{CdrReader, Twist};
 
 /// The profile's settings (from `[autopilot]`).
 #[derive(Debug, Clone, PartialEq)]
@@ -257,6 +257,43 @@ fn publish_loop(p: &RawPublisher, shared: &Mutex<Shared>, stop: &AtomicBool, tim
                 n.saturating_duration_since(Instant::now())
             });
         std::thread::sleep(wait.min(Duration::from_millis(2)));
+    }
+}
+
+/// The base driver's side: a Twist subscription as a ROS base makes it (reliable, keep
+/// last 10), on a participant of its own. What `subtrack sim --serve --base-topic`
+/// plays the base with.
+pub struct TwistSubscriber {
+    _node: DdsNode,
+    sub: RawSubscription,
+}
+
+impl TwistSubscriber {
+    /// Subscribes to `topic` on ROS 2 domain `domain_id`.
+    pub fn new(domain_id: u16, topic: &str) -> Result<Self, LiveError> {
+        let node = DdsNode::new(domain_id).map_err(LiveError::Domain)?;
+        let sub = node
+            .subscribe(topic, subtrack_dds::types::TWIST, Qos::Reliable)
+            .map_err(|source| LiveError::Dds {
+                input: "cmd_vel",
+                source,
+            })?;
+        Ok(Self { _node: node, sub })
+    }
+
+    /// The Twists received since the last call, oldest first, as (linear.x, angular.z);
+    /// a message that is not a Twist is an error naming the topic.
+    pub fn take(&mut self) -> Result<Vec<(f64, f64)>, String> {
+        let topic = self.sub.topic().ros().to_owned();
+        let mut got = Vec::new();
+        while let Some(m) = self.sub.try_recv().map_err(|e| e.to_string())? {
+            let bad = |e: subtrack_perception::ros::CdrError| format!("Twist on {topic}: {e}");
+            let mut r = CdrReader::new(&m.cdr).map_err(bad)?;
+            let linear = r.f64_array::<3>("linear").map_err(bad)?;
+            let angular = r.f64_array::<3>("angular").map_err(bad)?;
+            got.push((linear[0], angular[2]));
+        }
+        Ok(got)
     }
 }
 

@@ -40,6 +40,17 @@ pub struct Args {
         requires = "serve"
     )]
     mavlink: std::net::SocketAddr,
+    /// With --serve: play a ROS base driver instead of the simulated PX4: it subscribes
+    /// to `geometry_msgs/msg/Twist` on TOPIC (reliable, keep last 10) and keeps the last
+    /// Twist until the next, as p2os does; `subtrack run` drives it with `[autopilot]
+    /// kind = "ros2-cmd-vel"`. No MAVLink is served.
+    #[arg(
+        long,
+        value_name = "TOPIC",
+        requires = "serve",
+        conflicts_with = "ouster_udp"
+    )]
+    base_topic: Option<String>,
     /// With --serve: after the scenario, seconds the autopilot keeps answering the
     /// companion (until it has been silent for 1 s), so that its safe stop completes.
     #[arg(long, value_name = "S", default_value_t = 10.0, requires = "serve")]
@@ -171,6 +182,7 @@ pub fn run(args: Args, cfg: &RobotConfig, config: Option<&std::path::Path>) -> a
         format!("no scenario '{name}'; known: {}", names.join(", "))
     })?;
     let out = match (&args.autopilot, &args.out) {
+        _ if args.serve && args.base_topic.is_some() => serve_base(&scn, &args)?,
         _ if args.serve => serve(&scn, &args)?,
         (Some(url), dir) => {
             let link = crate::cmd::mavlink::link_config(cfg)?;
@@ -335,4 +347,70 @@ fn ouster_sink(
     );
     subtrack_hil::ouster::OusterSink::new(dds, meta, scn.lidar.rate_hz, dest)
         .with_context(|| format!("the Ouster UDP socket for {dest}"))
+}
+
+/// The simulated ROS base's `cmd_vel` subscription over DDS (reliable, keep last 10, as
+/// a base driver's `create_subscription<Twist>(topic, 10, ..)`).
+struct DdsTwist(subtrack_live::cmd_vel::TwistSubscriber);
+
+impl subtrack_hil::serve::TwistSource for DdsTwist {
+    fn take(&mut self) -> Result<Vec<(f64, f64)>, String> {
+        self.0.take()
+    }
+}
+
+/// `sim --serve --base-topic TOPIC`: the scenario in real time as a live sensor source,
+/// driven by a simulated ROS base driver that reads Twists on TOPIC.
+fn serve_base(
+    scn: &subtrack_hil::scenario::Scenario,
+    args: &Args,
+) -> anyhow::Result<harness::RunOutcome> {
+    let topic = args.base_topic.clone().unwrap_or_default();
+    let secs = |flag: &str, v: f64| {
+        std::time::Duration::try_from_secs_f64(v)
+            .map_err(|_| crate::output::usage(format!("--{flag} {v}: must be >= 0")))
+    };
+    let env = std::env::var("ROS_DOMAIN_ID").ok();
+    let mut sink = DdsSink(subtrack_live::publish::SensorPublisher::from_env(
+        env.as_deref(),
+    )?);
+    let domain = sink.0.domain_id();
+    let sub = subtrack_live::cmd_vel::TwistSubscriber::new(domain, &topic)
+        .with_context(|| format!("--base-topic {topic}"))?;
+    let source = Box::new(DdsTwist(sub));
+    let opts = subtrack_hil::serve::ServeOptions {
+        mavlink: args.mavlink,
+        wait: secs("wait", args.wait)?,
+        seed: args.seed,
+        linger: secs("linger", args.linger)?,
+    };
+    errln!(
+        "serving {}: a ROS base reading {topic}; waiting up to {:.0} s for subscribers of the sensors (ROS domain {domain})",
+        scn.name,
+        args.wait
+    );
+    let mut done = |out: &harness::RunOutcome| {
+        for (t, e) in &out.link_events {
+            errln!("{t:8.3} s  {e}");
+        }
+        errln!("scenario over; the base listens until the Twists stop");
+    };
+    let (out, base) = subtrack_hil::serve::run_served_base(
+        scn,
+        &opts,
+        source,
+        &mut sink,
+        args.out.as_deref(),
+        &mut done,
+    )
+    .with_context(|| format!("serving {}", scn.name))?;
+    let last = base.last.unwrap_or_default();
+    errln!(
+        "afterwards: base received {} twists ({} zero), left with v {} omega {}",
+        base.received,
+        base.zeros,
+        last.v,
+        last.omega
+    );
+    Ok(out)
 }
