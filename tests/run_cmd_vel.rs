@@ -11,6 +11,9 @@
 //! - the zero-twist watchdog: once the odometry stops (the other sensors still flowing),
 //!   every Twist is zero within `perception_stale_s` + a margin, and zeros keep coming at
 //!   the command rate (20 Hz) — a driver that keeps the last twist stops;
+//! - a stalled pipeline (`--fault-stall-pipeline`, the loop that runs the node and the
+//!   solver stops turning for 1.5 s): Twists keep coming at the command rate from their
+//!   own thread, and they are zeros once the last command is older than the timeout;
 //! - SIGINT: exit 0, about 1 s of zero twists, the last Twist received is a zero.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic, missing_docs)]
 
@@ -36,6 +39,10 @@ const ODOM_STOP_S: f64 = 5.0;
 const STALE_S: f64 = 0.5;
 /// `autopilot.cmd_vel_hz` (shipped default).
 const RATE_HZ: f64 = 20.0;
+/// `autopilot.cmd_vel_timeout_s` (shipped default).
+const TIMEOUT_S: f64 = 0.5;
+/// The injected pipeline stall, seconds after `run` started: before the odometry stops.
+const STALL: &str = "3.5:1.5";
 
 fn temp_dir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("subtrack-cmdvel-{name}-{}", std::process::id()));
@@ -122,6 +129,8 @@ fn publish(msgs: &[Msg]) -> (Instant, Instant) {
 #[derive(Debug, Clone, Copy)]
 struct Got {
     at: Instant,
+    /// The wall clock then, ns since the epoch (the recording's log times).
+    wall_ns: u64,
     linear: [u64; 3],
     angular: [u64; 3],
 }
@@ -136,6 +145,29 @@ impl Got {
     fn is_zero(&self) -> bool {
         self.v() == 0.0 && self.omega() == 0.0
     }
+}
+
+fn wall_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos() as u64
+}
+
+/// The `std_msgs/String` texts of `topic` in the recording, with their log times (ns).
+fn recorded_texts(file: &Path, topic: &str) -> Vec<(u64, String)> {
+    let f = std::fs::File::open(file).unwrap();
+    let len = f.metadata().unwrap().len();
+    let mut r = LogReader::new(std::io::BufReader::new(f), len);
+    let mut out = Vec::new();
+    while let Some(m) = r.next_message().unwrap() {
+        if m.channel.topic == topic {
+            let n = u32::from_le_bytes(m.data[4..8].try_into().unwrap()) as usize;
+            let text = String::from_utf8_lossy(&m.data[8..8 + n - 1]).into_owned();
+            out.push((m.log_time, text));
+        }
+    }
+    out
 }
 
 fn bits3(v: &Value) -> [u64; 3] {
@@ -172,6 +204,7 @@ fn cyclone_base() -> (Child, Arc<Mutex<Vec<Got>>>) {
             let f = &v["fields"];
             g2.lock().unwrap().push(Got {
                 at: Instant::now(),
+                wall_ns: wall_ns(),
                 linear: bits3(&f["linear"]),
                 angular: bits3(&f["angular"]),
             });
@@ -202,6 +235,7 @@ fn run_publishes_twists_a_ros_base_reads_and_zeros_when_odometry_stops() {
     let run = Command::new(BIN)
         .args(["--config", cfg.to_str().unwrap(), "run", "--record"])
         .arg(&rec)
+        .args(["--fault-stall-pipeline", STALL])
         .stdout(Stdio::null())
         .stderr(std::fs::File::create(&log).unwrap())
         .spawn()
@@ -243,6 +277,12 @@ fn run_publishes_twists_a_ros_base_reads_and_zeros_when_odometry_stops() {
             .map(|c| (c.1, c.2))
             .collect();
     let moving: Vec<&Got> = got.iter().filter(|g| !g.is_zero()).collect();
+    println!(
+        "{} Twists received, {} non-zero, {} distinct commands handed out",
+        got.len(),
+        moving.len(),
+        handed.len()
+    );
     assert!(
         moving.len() >= 20,
         "only {} non-zero Twists: the robot was never driven",
@@ -257,6 +297,40 @@ fn run_publishes_twists_a_ros_base_reads_and_zeros_when_odometry_stops() {
         );
     }
     assert!(got[0].at > t0, "a Twist before the first sensor message");
+
+    // The stall: the recovery's log time and how long the loop stood still.
+    let links = recorded_texts(&file, "/subtrack/run/link");
+    let (t_back, back) = links
+        .iter()
+        .find(|(_, l)| l.starts_with("watchdog: stage pipeline turns again after"))
+        .expect("the stall's end is in the recording");
+    let stalled_ms: u64 = back
+        .split_whitespace()
+        .nth(6)
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("{back}"));
+    assert!(stalled_ms >= 1_400, "{back} (1.5 s injected)");
+    let t_stall = t_back - stalled_ms * 1_000_000;
+    let during: Vec<&Got> = got
+        .iter()
+        .filter(|g| g.wall_ns >= t_stall && g.wall_ns < *t_back)
+        .collect();
+    let due = stalled_ms as f64 * 1e-3 * RATE_HZ;
+    assert!(
+        during.len() as f64 >= 0.8 * due,
+        "{} Twists during the {stalled_ms} ms stall, {due:.0} due",
+        during.len()
+    );
+    let stale_from = t_stall + ((TIMEOUT_S + 0.3) * 1e9) as u64;
+    for g in during.iter().filter(|g| g.wall_ns >= stale_from) {
+        assert!(
+            g.is_zero(),
+            "v {} ω {} {} ms into the stall",
+            g.v(),
+            g.omega(),
+            (g.wall_ns - t_stall) / 1_000_000
+        );
+    }
 
     // The zero-twist watchdog after the odometry stopped.
     let zero_from = last_odom + Duration::from_secs_f64(STALE_S + 0.3);
