@@ -204,11 +204,12 @@ fn publish(msgs: &[Msg], pause: (f64, f64)) -> Instant {
 }
 
 /// Starts `subtrack run`; its stderr goes to `rec`.log (a pipe could fill and block it).
-fn start_run(port: u16, rec: &Path) -> Child {
+/// `config` is added to the shipped defaults.
+fn start_run(port: u16, rec: &Path, config: &str) -> Child {
     let log = std::fs::File::create(rec.with_extension("log")).unwrap();
     // The shipped defaults, except that this run may arm the (simulated) rover.
     let cfg = rec.with_extension("toml");
-    std::fs::write(&cfg, "[mavlink]\narm = true\n").unwrap();
+    std::fs::write(&cfg, format!("[mavlink]\narm = true\n{config}")).unwrap();
     Command::new(BIN)
         .args([
             "--config",
@@ -227,6 +228,8 @@ fn start_run(port: u16, rec: &Path) -> Child {
 
 #[test]
 fn run_follows_stops_safely_records_and_replays_bit_for_bit() {
+    // The npm peers are installed here, outside the namespace (npm needs the registry).
+    subtrack_testkit::foxglove_validator();
     if !netns::isolate("run_follows_stops_safely_records_and_replays_bit_for_bit") {
         return;
     }
@@ -235,8 +238,17 @@ fn run_follows_stops_safely_records_and_replays_bit_for_bit() {
     let (rec_a, rec_b) = (dir.join("rec-a"), dir.join("rec-b"));
     let ap_a = autopilot(Some(SILENCE));
     let ap_b = autopilot(None);
-    let run_a = start_run(ap_a.port, &rec_a);
-    let mut run_b = start_run(ap_b.port, &rec_b);
+    // Run A serves the live view to an independent client; run B serves it (the shipped
+    // address) to nobody.
+    let live_port = run_util::live_view::free_port();
+    let run_a = start_run(
+        ap_a.port,
+        &rec_a,
+        &format!("[live_view]\naddress = \"127.0.0.1:{live_port}\"\n"),
+    );
+    let mut run_b = start_run(ap_b.port, &rec_b, "");
+    let live_file = dir.join("live-a.mcap");
+    let client = run_util::live_view::start_client(live_port, &live_file);
     // A monitor of /subtrack/health (reliable, as the run offers it), for the route.
     let monitor = std::thread::spawn(|| {
         let node = subtrack_dds::DdsNode::new(0).unwrap();
@@ -396,6 +408,9 @@ fn run_follows_stops_safely_records_and_replays_bit_for_bit() {
     }
     // The recording is a bag ROS 2 tools take, its replay a file Foxglove takes.
     run_util::assert_peers_accept(&file_a, &out);
+    // The live view served what replay wrote, to a client nobody here wrote.
+    let summary = run_util::live_view::finish_client(client);
+    run_util::live_view::assert_live_matches_replay(&live_file, &out, &summary, &err_a);
 
     // kill -9: the recording's completed chunks are recovered and replayed.
     let part = only_file(&rec_b, ".mcap.part");

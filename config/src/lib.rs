@@ -68,6 +68,30 @@ pub struct RobotConfig {
     pub topics: Topics,
     /// Where the live sensors come from (`subtrack sensors listen`).
     pub inputs: Inputs,
+    /// `subtrack run`'s live view (a Foxglove WebSocket server).
+    pub live_view: LiveView,
+}
+
+/// `subtrack run`'s live view: a Foxglove WebSocket server (`foxglove.sdk.v1`)
+/// serving, while the robot runs, the topics `subtrack replay` writes to its output.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LiveView {
+    /// Whether `run` serves it.
+    pub enabled: bool,
+    /// Where it listens, `HOST:PORT`. `127.0.0.1` keeps it on the robot (reach it over an
+    /// SSH tunnel); `0.0.0.0` opens it to every network the robot is on, to anyone there
+    /// (the protocol has no authentication; docs/deploy.md).
+    pub address: std::net::SocketAddr,
+}
+
+impl Default for LiveView {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            address: std::net::SocketAddr::from(([127, 0, 0, 1], 8765)),
+        }
+    }
 }
 
 /// The robot platform.

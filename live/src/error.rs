@@ -54,4 +54,12 @@ pub enum LiveError {
         /// What failed.
         reason: String,
     },
+    /// The live view's WebSocket server could not be started.
+    #[error("live view on {address}: {reason}")]
+    LiveView {
+        /// The configured address (`live_view.address`).
+        address: std::net::SocketAddr,
+        /// What failed (e.g. the port is in use).
+        reason: String,
+    },
 }

@@ -6,6 +6,7 @@ pub mod cmd_vel;
 mod error;
 pub mod input;
 pub mod listen;
+pub mod live_view;
 pub mod ouster;
 pub mod publish;
 pub mod recorder;

@@ -22,6 +22,7 @@
 use crate::cmd_vel::{CmdVelOptions, CmdVelOut};
 use crate::input::Event as InputEvent;
 use crate::listen::{Running, describe, start};
+use crate::live_view::LiveView;
 use crate::recorder::{self, RecordOptions, Recorder};
 use crate::watchdog::{Beat, Transition, Watchdog};
 use crate::{InputPlan, LiveError, SourcePlan, plan};
@@ -94,6 +95,8 @@ pub struct RunOptions {
     pub ros_domain_env: Option<String>,
     /// A pipeline stall to inject (drills and tests); `None` on a robot.
     pub stall_fault: Option<StallFault>,
+    /// Where the live view listens (`[live_view]`); `None`: no live view.
+    pub live_view: Option<std::net::SocketAddr>,
 }
 
 /// Latency from the last datum of a cycle to its setpoint leaving the socket.
@@ -170,6 +173,8 @@ pub struct RunReport {
     pub stop: StopReport,
     /// Recording files written.
     pub files: Vec<PathBuf>,
+    /// The live view, when it ran.
+    pub live_view: Option<crate::live_view::ViewReport>,
 }
 
 impl std::fmt::Display for RunReport {
@@ -195,6 +200,13 @@ impl std::fmt::Display for RunReport {
         )?;
         for p in &self.files {
             writeln!(f, "recorded {}", p.display())?;
+        }
+        if let Some(v) = &self.live_view {
+            writeln!(
+                f,
+                "live view: {} cycles served, {} items dropped, {} unusable",
+                v.cycles, v.dropped, v.errors
+            )?;
         }
         Ok(())
     }
@@ -224,7 +236,7 @@ fn kind_of(p: &InputPlan) -> Kind {
 
 /// Stamp of a message in µs: the header stamp, or the log time when it is zero (the
 /// rule `subtrack replay` applies to recorded messages).
-fn stamp_us(header: &Header, log_time_ns: u64) -> TimeUs {
+pub(crate) fn stamp_us(header: &Header, log_time_ns: u64) -> TimeUs {
     let s = header.stamp.as_micros();
     if s == 0 { log_time_ns / 1_000 } else { s }
 }
@@ -271,6 +283,8 @@ struct Rt<'a> {
     /// The Twist publisher of the `ros2-cmd-vel` profile.
     cmd_vel: Option<CmdVelOut>,
     recorder: Option<Recorder>,
+    /// The live view (`[live_view]`): handed every event packet and cycle, never waited for.
+    view: Option<LiveView>,
     cycles: Vec<CycleOutput>,
     report: RunReport,
     last_log_ns: u64,
@@ -329,6 +343,10 @@ impl Rt<'_> {
         if let Some(r) = self.recorder.as_mut() {
             r.record(&topic, schema, log_ns, cdr)?;
         }
+        // Before the node's cycles, as replay keeps the events for the images.
+        if let (Some(v), Kind::Events) = (&self.view, kind) {
+            v.events(log_ns, cdr.to_vec());
+        }
         if let Err(e) = feed(&mut self.node, kind, log_ns, cdr, &mut self.cycles) {
             self.report.faults += 1;
             let line = format!("unusable {topic} message: {e}");
@@ -352,6 +370,9 @@ impl Rt<'_> {
             let cmd = c.control.command;
             let msg = recorder::twist_stamped(c.t_us * 1_000, &frame, cmd.v, cmd.omega);
             self.record_output(TOPIC_CMD, recorder::TWIST_STAMPED, log_ns, &msg)?;
+            if let Some(v) = &self.view {
+                v.cycle(c);
+            }
         }
         if let Some(c) = cycles.last()
             && self.started
@@ -831,6 +852,7 @@ pub fn run(
         ),
     };
     let recorder = opts.record.clone().map(Recorder::create).transpose()?;
+    let view = start_live_view(opts, status);
     let mut running = start(cfg, &plans, opts.ros_domain_env.as_deref())?;
     let cmd_vel = match (&opts.cmd_vel, running.node.as_ref()) {
         (None, _) => None,
@@ -872,6 +894,7 @@ pub fn run(
         bridge,
         cmd_vel,
         recorder,
+        view,
         cycles: Vec::new(),
         report: RunReport::default(),
         last_log_ns: 0,
@@ -936,12 +959,30 @@ pub fn run(
         .zip(&opened)
         .map(|((p, (n, _)), _)| (p.name.to_owned(), *n))
         .collect();
+    rt.report.live_view = rt.view.take().map(LiveView::stop);
     if let Some(r) = rt.recorder.take() {
         rt.report.files = r.finish()?;
     }
     result?;
     stopped?;
     Ok(rt.report)
+}
+
+/// The live view on `opts.live_view`, announced on `status`. One that cannot start
+/// (the port is taken) is reported and the run goes on without it: a viewer is never a
+/// reason not to drive.
+fn start_live_view(opts: &RunOptions, status: &mut dyn Write) -> Option<LiveView> {
+    let address = opts.live_view?;
+    match LiveView::start(address, &opts.pipeline) {
+        Ok(v) => {
+            let _ = writeln!(status, "live view: ws://{} (Foxglove)", v.address());
+            Some(v)
+        }
+        Err(e) => {
+            let _ = writeln!(status, "{e}; running without it");
+            None
+        }
+    }
 }
 
 /// The pipeline stage's name in the stalled-stage watchdog.

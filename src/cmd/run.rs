@@ -156,6 +156,7 @@ pub fn run(args: Args, cfg: &RobotConfig) -> Result<()> {
             .as_deref()
             .map(stall_fault)
             .transpose()?,
+        live_view: cfg.live_view.enabled.then_some(cfg.live_view.address),
     };
     // Not locked for the whole run: the watchdog thread prints a stall at once.
     let report = run_live(cfg, &opts, &mut std::io::stderr())?;

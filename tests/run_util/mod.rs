@@ -6,6 +6,8 @@
 use std::path::{Path, PathBuf};
 use subtrack_perception::replay::log::LogReader;
 
+pub mod live_view;
+
 /// The (stamp ns, v bits, ω bits) of every `TwistStamped` on `topic`, from CDR by hand.
 pub fn recorded_commands(file: &Path, topic: &str) -> Vec<(u64, u64, u64)> {
     let f = std::fs::File::open(file).unwrap();

@@ -5,8 +5,35 @@
 //! No schema is copied here: the SDK carries the current definitions, so a field
 //! Foxglove adds (as `SceneEntity.cylinders` was) is in every file we write.
 
+use super::WriteError;
 use foxglove::schemas::{Color, Duration, Pose, Quaternion, Timestamp, Vector3};
 use serde::Serialize;
+
+/// Where the Foxglove output topics go: replay's MCAP file ([`super::McapLogWriter`]) or
+/// `run`'s live view (a WebSocket server). One mapping from a cycle to its messages
+/// ([`super::OutputWriter`]) writes to either, so the file and the live view carry the
+/// same channels (topic, schema, encoding) and the same bytes.
+pub trait FoxgloveSink {
+    /// Writes `msg`, of one of the official SDK's schemas (protobuf, the SDK's own
+    /// descriptor as the channel's schema), on `topic` at `t_ns`.
+    fn write_foxglove<T: foxglove::Encode>(
+        &mut self,
+        topic: &str,
+        t_ns: u64,
+        msg: &T,
+    ) -> Result<(), WriteError>;
+
+    /// Writes `msg` as JSON on `topic` at `t_ns`, its schema the JSON Schema
+    /// `schema_json` named `schema`.
+    fn write_json<T: Serialize>(
+        &mut self,
+        topic: &str,
+        schema: &str,
+        schema_json: &str,
+        t_ns: u64,
+        msg: &T,
+    ) -> Result<(), WriteError>;
+}
 
 /// A Foxglove timestamp from microseconds.
 pub fn time(us: u64) -> Timestamp {

@@ -12,13 +12,15 @@ mod detect;
 pub mod event_image;
 pub mod foxglove;
 pub mod log;
-mod output;
+pub mod output;
 pub mod summary;
 pub mod synth;
 pub mod tf;
 pub mod writer;
 
 pub use detect::{ClusterLine, DetectSummary, ScanLine, detect_lidar};
+pub use foxglove::FoxgloveSink;
+pub use output::OutputWriter;
 pub use writer::{McapLogWriter, WriteError};
 
 use crate::fusion::{

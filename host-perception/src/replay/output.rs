@@ -2,18 +2,18 @@
 
 use super::event_image::{EventImager, IDENTITY, cluster_radius_px, pinhole};
 use super::foxglove::{
-    COMMAND_SCHEMA, COMMAND_SCHEMA_NAME, CommandMsg, JsonTime, color, duration, pose, time, vec3,
+    COMMAND_SCHEMA, COMMAND_SCHEMA_NAME, CommandMsg, FoxgloveSink, JsonTime, color, duration, pose,
+    time, vec3,
 };
 use super::writer::frame;
 use super::writer::{FrameTree, Transform};
-use super::{McapLogWriter, ReplayConfig, Summary, WriteError};
+use super::{ReplayConfig, Summary, WriteError};
 use crate::fusion::CycleOutput;
 use foxglove::schemas::{
     ArrowPrimitive, CameraCalibration, CircleAnnotation, Color, CubePrimitive, FrameTransform,
     FrameTransforms, ImageAnnotations, KeyValuePair, Point2, PoseInFrame, PosesInFrame, Quaternion,
     RawImage, SceneEntity, SceneUpdate, SpherePrimitive, TextAnnotation, TextPrimitive, Timestamp,
 };
-use std::io::{Seek, Write};
 use subtrack_core::frames::SensorRig;
 use subtrack_core::frames::robot_to_world;
 use subtrack_core::reference::Case;
@@ -49,7 +49,9 @@ const ORANGE: Color = color(1.0, 0.55, 0.0, 0.9);
 const BLUE: Color = color(0.2, 0.5, 1.0, 0.9);
 const CLEAR: Color = color(0.0, 0.0, 0.0, 0.0);
 
-pub(crate) struct OutputWriter {
+/// Turns each cycle into the Foxglove output topics, into any [`FoxgloveSink`]: replay's
+/// MCAP file and `run`'s live view use this one mapping.
+pub struct OutputWriter {
     world: String,
     rig: SensorRig,
     tree: FrameTree,
@@ -70,7 +72,8 @@ fn entity(ts: Timestamp, frame_id: &str, id: &str, lifetime_us: u64) -> SceneEnt
 }
 
 impl OutputWriter {
-    pub(crate) fn new(config: &ReplayConfig) -> Self {
+    /// A writer for `config`'s frames and sensor rig.
+    pub fn new(config: &ReplayConfig) -> Self {
         Self {
             world: config.world_frame.clone(),
             rig: config.fusion.rig,
@@ -81,13 +84,14 @@ impl OutputWriter {
     }
 
     /// Keeps the events of `packet` (stamped `t_us`) for the cycles' images.
-    pub(crate) fn observe_events(&mut self, t_us: u64, packet: &crate::ros::EventPacket<'_>) {
+    pub fn observe_events(&mut self, t_us: u64, packet: &crate::ros::EventPacket<'_>) {
         self.imager.push(t_us, packet);
     }
 
-    pub(crate) fn write<W: Write + Seek>(
+    /// Counts the cycle into `summary` and writes its topics ([`Self::publish`]).
+    pub(crate) fn write<S: FoxgloveSink>(
         &mut self,
-        w: &mut McapLogWriter<W>,
+        w: &mut S,
         c: &CycleOutput,
         summary: &mut Summary,
     ) -> Result<(), WriteError> {
@@ -99,6 +103,17 @@ impl OutputWriter {
             Case::LidarOnly => 2,
             Case::Hold => 3,
         }] += 1;
+        self.publish(w, c)
+    }
+
+    /// Writes the cycle's topics (`docs/formats.md`): `/tf_static` at the first cycle,
+    /// then `/tf`, the event image and calibration, the clusters, the target, the
+    /// reference, the path and the command, each stamped with the cycle time.
+    pub fn publish<S: FoxgloveSink>(
+        &mut self,
+        w: &mut S,
+        c: &CycleOutput,
+    ) -> Result<(), WriteError> {
         self.transforms(w, c)?;
         self.event_image(w, c)?;
         self.event_clusters(w, c)?;
@@ -109,9 +124,9 @@ impl OutputWriter {
 
     /// Frames: the static tree once on `/tf_static`, then the robot's pose in the world
     /// (odometry) on `/tf` every cycle.
-    fn transforms<W: Write + Seek>(
+    fn transforms<S: FoxgloveSink>(
         &mut self,
-        w: &mut McapLogWriter<W>,
+        w: &mut S,
         c: &CycleOutput,
     ) -> Result<(), WriteError> {
         let (t_ns, ts) = (c.t_us * 1_000, time(c.t_us));
@@ -146,9 +161,9 @@ impl OutputWriter {
     }
 
     /// Event clusters on the image, and as rays from the camera in the world.
-    fn event_clusters<W: Write + Seek>(
+    fn event_clusters<S: FoxgloveSink>(
         &self,
-        w: &mut McapLogWriter<W>,
+        w: &mut S,
         c: &CycleOutput,
     ) -> Result<(), WriteError> {
         let (t_ns, ts) = (c.t_us * 1_000, time(c.t_us));
@@ -216,9 +231,9 @@ impl OutputWriter {
     }
 
     /// The cycle's event window as an image, with the camera's calibration.
-    fn event_image<W: Write + Seek>(
+    fn event_image<S: FoxgloveSink>(
         &mut self,
-        w: &mut McapLogWriter<W>,
+        w: &mut S,
         c: &CycleOutput,
     ) -> Result<(), WriteError> {
         let Some(win) = &c.window else {
@@ -258,9 +273,9 @@ impl OutputWriter {
     }
 
     /// LiDAR clusters: boxes in the world frame, green when paired.
-    fn lidar_clusters<W: Write + Seek>(
+    fn lidar_clusters<S: FoxgloveSink>(
         &self,
-        w: &mut McapLogWriter<W>,
+        w: &mut S,
         c: &CycleOutput,
     ) -> Result<(), WriteError> {
         let (t_ns, ts) = (c.t_us * 1_000, time(c.t_us));
@@ -295,11 +310,7 @@ impl OutputWriter {
     }
 
     /// The target: a sphere with a label, and the track's state as metadata.
-    fn target<W: Write + Seek>(
-        &self,
-        w: &mut McapLogWriter<W>,
-        c: &CycleOutput,
-    ) -> Result<(), WriteError> {
+    fn target<S: FoxgloveSink>(&self, w: &mut S, c: &CycleOutput) -> Result<(), WriteError> {
         let (t_ns, ts) = (c.t_us * 1_000, time(c.t_us));
         let mut target = entity(ts, &self.world, "target", LIFETIME_US);
         if let Some(t) = &c.target {
@@ -349,11 +360,7 @@ impl OutputWriter {
     }
 
     /// Reference, predicted path and command.
-    fn plan<W: Write + Seek>(
-        &self,
-        w: &mut McapLogWriter<W>,
-        c: &CycleOutput,
-    ) -> Result<(), WriteError> {
+    fn plan<S: FoxgloveSink>(&self, w: &mut S, c: &CycleOutput) -> Result<(), WriteError> {
         let (t_ns, ts) = (c.t_us * 1_000, time(c.t_us));
         let g = c.reference.goal;
         let goal = PoseInFrame {
@@ -391,8 +398,8 @@ impl OutputWriter {
 /// How long a scene entity stays when no newer one replaces it.
 const LIFETIME_US: u64 = 250_000;
 
-fn scene<W: Write + Seek>(
-    w: &mut McapLogWriter<W>,
+fn scene<S: FoxgloveSink>(
+    w: &mut S,
     topic: &str,
     t_ns: u64,
     e: SceneEntity,

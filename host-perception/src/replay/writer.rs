@@ -394,6 +394,28 @@ impl<W: Write + Seek> McapLogWriter<W> {
     }
 }
 
+impl<W: Write + Seek> super::foxglove::FoxgloveSink for McapLogWriter<W> {
+    fn write_foxglove<T: foxglove::Encode>(
+        &mut self,
+        topic: &str,
+        t_ns: u64,
+        msg: &T,
+    ) -> Result<(), WriteError> {
+        McapLogWriter::write_foxglove(self, topic, t_ns, msg)
+    }
+
+    fn write_json<T: serde::Serialize>(
+        &mut self,
+        topic: &str,
+        schema: &str,
+        schema_json: &str,
+        t_ns: u64,
+        msg: &T,
+    ) -> Result<(), WriteError> {
+        McapLogWriter::write_json(self, topic, schema, schema_json, t_ns, msg)
+    }
+}
+
 /// The `offered_qos_profiles` of `topic` in a ROS 2 bag: the YAML list rosbag2 records
 /// (one profile; the keys of `rosbag2_storage/qos.cpp`), which `ros2 bag play` offers
 /// again. `/tf_static` is reliable and transient-local with depth 1, as tf2's static
