@@ -248,7 +248,9 @@ fn run_follows_stops_safely_records_and_replays_bit_for_bit() {
     );
     let mut run_b = start_run(ap_b.port, &rec_b, "");
     let live_file = dir.join("live-a.mcap");
-    let client = run_util::live_view::start_client(live_port, &live_file);
+    let client = run_util::live_view::start_client(live_port, &live_file, 120);
+    // Run B's viewer leaves 6 s in, mid-route (the sensors start about 2 s in).
+    let leaver = run_util::live_view::start_client(8765, &dir.join("live-b.mcap"), 6);
     // A monitor of /subtrack/health (reliable, as the run offers it), for the route.
     let monitor = std::thread::spawn(|| {
         let node = subtrack_dds::DdsNode::new(0).unwrap();
@@ -409,7 +411,7 @@ fn run_follows_stops_safely_records_and_replays_bit_for_bit() {
     // The recording is a bag ROS 2 tools take, its replay a file Foxglove takes.
     run_util::assert_peers_accept(&file_a, &out);
     // The live view served what replay wrote, to a client nobody here wrote.
-    let summary = run_util::live_view::finish_client(client);
+    let summary = run_util::live_view::finish_client(client, true);
     run_util::live_view::assert_live_matches_replay(&live_file, &out, &summary, &err_a);
 
     // kill -9: the recording's completed chunks are recovered and replayed.
@@ -431,5 +433,13 @@ fn run_follows_stops_safely_records_and_replays_bit_for_bit() {
     assert!(o.status.success(), "replay of the recovered file: {text}");
     let n = recorded_commands(&fixed, "/subtrack/run/cmd").len();
     assert!(n > 20, "only {n} commands recovered after kill -9");
+    // Its viewer left about 4 s into the 14 s route, and run B went on cycling.
+    let left = run_util::live_view::finish_client(leaver, false);
+    assert!(left["messages"].as_u64().unwrap() > 0, "{left}");
+    assert!(
+        n * 10 >= live.len() * 6,
+        "run B: {n} commands recovered, run A made {}",
+        live.len()
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -67,6 +67,8 @@ type Node = FusionNode<PacketDetector, NmpcController>;
 struct Figures {
     per_message: Vec<u64>,
     per_cycle: Vec<u64>,
+    /// The hand-offs alone (event packet copy and `try_send`, cycle clone and `try_send`).
+    handoff: Vec<u64>,
 }
 
 /// Plays `msgs` in real time; the loop's time per message, ns.
@@ -82,6 +84,7 @@ fn play(msgs: &[LogMessage], cfg: &ReplayConfig, view: Option<&LiveView>) -> Fig
     let mut f = Figures {
         per_message: Vec::new(),
         per_cycle: Vec::new(),
+        handoff: Vec::new(),
     };
     let (t0, log0) = (Instant::now(), msgs[0].log_time);
     for m in msgs {
@@ -90,19 +93,27 @@ fn play(msgs: &[LogMessage], cfg: &ReplayConfig, view: Option<&LiveView>) -> Fig
             std::thread::sleep(w);
         }
         let t = Instant::now();
+        let mut handoff = Duration::ZERO;
         if let Some(v) = view
             && m.channel.topic == cfg.events_topic
         {
+            let th = Instant::now();
             v.events(m.log_time, m.data.clone());
+            handoff += th.elapsed();
         }
         feed(&mut node, m, cfg, &mut cycles);
         let ended = !cycles.is_empty();
         for c in cycles.drain(..) {
             if let Some(v) = view {
+                let th = Instant::now();
                 v.cycle(&c);
+                handoff += th.elapsed();
             }
         }
         let ns = t.elapsed().as_nanos() as u64;
+        if view.is_some() {
+            f.handoff.push(handoff.as_nanos() as u64);
+        }
         f.per_message.push(ns);
         if ended {
             f.per_cycle.push(ns);
@@ -127,6 +138,9 @@ fn report(mode: &str, mut f: Figures, extra: &str) {
     println!("{mode}:");
     println!("  per message: {}", quantiles(&mut f.per_message));
     println!("  per cycle:   {}", quantiles(&mut f.per_cycle));
+    if !f.handoff.is_empty() {
+        println!("  hand-offs:   {}", quantiles(&mut f.handoff));
+    }
     if !extra.is_empty() {
         println!("  {extra}");
     }

@@ -17,27 +17,29 @@ pub fn free_port() -> u16 {
 }
 
 /// Starts the client on `ws://127.0.0.1:port`, writing to `out`; it retries until the
-/// server listens and ends when the server closes the connection.
-pub fn start_client(port: u16, out: &Path) -> Child {
+/// server listens and ends when the server closes the connection, or leaves after
+/// `max_s` seconds.
+pub fn start_client(port: u16, out: &Path, max_s: u32) -> Child {
     let validator = subtrack_testkit::foxglove_validator();
     let script = validator.with_file_name("live_client.mjs");
     Command::new("node")
         .arg(script)
         .arg(format!("ws://127.0.0.1:{port}"))
         .arg(out)
-        .arg("120")
+        .arg(max_s.to_string())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .expect("start node live_client.mjs")
 }
 
-/// Waits for the client; returns its summary line.
-pub fn finish_client(client: Child) -> serde_json::Value {
+/// Waits for the client; returns its summary line. `closed_by_server`: it must have
+/// ended because the server closed the connection (else it left by itself).
+pub fn finish_client(client: Child, closed_by_server: bool) -> serde_json::Value {
     let o = client.wait_with_output().unwrap();
     let text = String::from_utf8_lossy(&o.stdout);
     assert!(
-        o.status.success(),
+        o.status.success() == closed_by_server,
         "live_client.mjs {:?}: {text}{}",
         o.status,
         String::from_utf8_lossy(&o.stderr)
