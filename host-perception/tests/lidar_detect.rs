@@ -202,6 +202,7 @@ fn organised_cloud_with_row_padding_and_big_endian_custom_layout() {
             radius: 0.3,
             min_points: 1,
         }),
+        ..Default::default()
     });
     let r = d.detect(&c, 0).unwrap();
     assert_eq!(r.stats.kept, 3);

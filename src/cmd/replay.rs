@@ -63,6 +63,7 @@ pub fn lidar_params(cfg: &RobotConfig) -> LidarParams {
             }),
             LidarClustering::Kmeans => ClusterMethod::KMeans(KMeansParams::default()),
         },
+        surface: Default::default(),
     }
 }
 

@@ -214,6 +214,9 @@ pub struct CycleOutput {
     pub lidar_stats: FilterStats,
     /// The scan's clusters (LiDAR frame, largest first, at most the pairing capacity).
     pub lidar_clusters: Vec<Cluster>,
+    /// The scan's clusters set aside as reflectors on a surface (not in
+    /// [`CycleOutput::lidar_clusters`]).
+    pub surface_clusters: usize,
     /// The same clusters in the world frame.
     pub lidar_world: Vec<Point3>,
     /// Bearings of the LiDAR clusters seen from the camera, radians.
@@ -287,6 +290,8 @@ pub struct NodeStats {
     pub windows: u64,
     /// Inputs dropped because they went back in time.
     pub out_of_order: u64,
+    /// LiDAR clusters set aside as reflectors on a surface (a sign on a wall or roof).
+    pub surface_clusters: u64,
 }
 
 /// The fusion node; `E` makes event windows, `C` is the controller.
@@ -441,8 +446,10 @@ impl<E: EventSource, C: Controller> FusionNode<E, C> {
         obstacles: &mut guard::Obstacles,
     ) -> Result<FilterStats, CloudError> {
         let layout = lidar::CloudLayout::of(cloud, self.params.lidar.filter.field.name())?;
-        let (stats, _) =
+        let (stats, threshold) =
             lidar::filter::filter(&layout, &cloud.data, &self.params.lidar.filter, kept);
+        let surface = &self.params.lidar.surface;
+        lidar::surface::mark(&layout, &cloud.data, surface, threshold, kept);
         let standoff = self.params.reference.standoff;
         self.guard
             .collect(&layout, &cloud.data, &self.params.rig, standoff, obstacles);
@@ -548,6 +555,11 @@ impl<E: EventSource, C: Controller> FusionNode<E, C> {
             }
             None => (FilterStats::default(), Vec::new()),
         };
+        // Reflectors on a wall or roof are not person candidates.
+        let before = lidar_clusters.len();
+        lidar_clusters.retain(|c| !c.on_surface());
+        let surface_clusters = before - lidar_clusters.len();
+        self.stats.surface_clusters += surface_clusters as u64;
         lidar_clusters.truncate(CAPACITY);
         let lidar: Vec<LidarCentroid> = lidar_clusters.iter().map(|c| c.centroid).collect();
 
@@ -616,6 +628,7 @@ impl<E: EventSource, C: Controller> FusionNode<E, C> {
             have_scan: scan.is_some(),
             lidar_stats,
             lidar_clusters,
+            surface_clusters,
             lidar_world: d.lidar_world.to_vec(),
             lidar_bearings: d.lidar_bearings.to_vec(),
             pairing: d.pairing,

@@ -92,6 +92,11 @@ pub struct KeptPoint {
     pub p: [f32; 3],
     /// The thresholded value.
     pub value: f32,
+    /// Index in the cloud (`row × width + column`; 0 where the points came from
+    /// elsewhere, as the Ouster UDP input's).
+    pub index: u32,
+    /// Whether the point lies on a surface with the rock around it ([`super::surface`]).
+    pub on_surface: bool,
 }
 
 enum Verdict {
@@ -186,7 +191,8 @@ fn pass(
     out: &mut Vec<KeptPoint>,
     value: impl Fn(&[u8]) -> f32,
 ) {
-    layout.for_each_point(data, |_, _, b| {
+    let width = layout.width;
+    layout.for_each_point(data, |row, col, b| {
         // NaN values are not below the threshold: they reach `classify` and are counted.
         if value(b) < threshold {
             stats.below_threshold += 1;
@@ -198,7 +204,13 @@ fn pass(
             Verdict::OutOfRange => stats.out_of_range += 1,
             Verdict::Ok(p, v) => {
                 stats.kept += 1;
-                out.push(KeptPoint { p, value: v });
+                let index = u32::try_from(row * width + col).unwrap_or(u32::MAX);
+                out.push(KeptPoint {
+                    p,
+                    value: v,
+                    index,
+                    on_surface: false,
+                });
             }
         }
     });

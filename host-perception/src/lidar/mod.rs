@@ -11,11 +11,13 @@ pub mod cloud;
 pub mod euclid;
 pub mod filter;
 pub mod kmeans;
+pub mod surface;
 
 pub use cloud::{CloudError, CloudLayout, OusterPoint, ouster_fields};
 pub use euclid::EuclidParams;
 pub use filter::{FilterParams, FilterStats, KeptPoint, Threshold, ValueField};
 pub use kmeans::KMeansParams;
+pub use surface::SurfaceParams;
 
 use crate::ros::PointCloud2;
 use subtrack_core::LidarCentroid;
@@ -31,6 +33,16 @@ pub struct Cluster {
     pub max: [f32; 3],
     /// Mean of the thresholded value over the points.
     pub mean_value: f32,
+    /// Points that lie on a surface with the rock around them ([`surface`]).
+    pub surface_points: u32,
+}
+
+impl Cluster {
+    /// Whether most of the cluster lies on a surface (a sign on a wall or roof): then it
+    /// is not a person candidate.
+    pub fn on_surface(&self) -> bool {
+        2 * self.surface_points > self.centroid.points
+    }
 }
 
 /// Builds the clusters labelled `0..k` in `labels` (one label per point; labels ≥ k
@@ -61,6 +73,7 @@ pub(crate) fn collect_clusters(
         }
         let c = &mut out[first + l];
         c.centroid.points += 1;
+        c.surface_points += u32::from(p.on_surface);
         for (d, &v) in p.p.iter().enumerate() {
             c.min[d] = c.min[d].min(v);
             c.max[d] = c.max[d].max(v);
@@ -109,6 +122,8 @@ pub struct LidarParams {
     pub filter: FilterParams,
     /// The clustering.
     pub method: ClusterMethod,
+    /// Which kept points lie on a surface (organized clouds only).
+    pub surface: SurfaceParams,
 }
 
 /// One scan's detections.
@@ -163,6 +178,8 @@ impl LidarDetector {
         let layout = CloudLayout::of(cloud, self.params.filter.field.name())?;
         let (stats, threshold) =
             filter::filter(&layout, &cloud.data, &self.params.filter, &mut self.kept);
+        let surface = &self.params.surface;
+        surface::mark(&layout, &cloud.data, surface, threshold, &mut self.kept);
         self.out.stats = stats;
         self.out.threshold = threshold;
         let kept = std::mem::take(&mut self.kept);

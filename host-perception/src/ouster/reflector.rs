@@ -127,6 +127,7 @@ impl FrameSink for ReflectorScan {
                 kept.push(KeptPoint {
                     p: lut.point(u, v, range),
                     value: f32::from(col.range_reflectivity(u).1),
+                    ..KeptPoint::default()
                 });
                 kept_column.push(col.measurement_id);
             }

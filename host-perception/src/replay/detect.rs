@@ -37,6 +37,9 @@ pub struct ClusterLine {
     pub max: [f32; 3],
     /// Mean reflectivity (or intensity).
     pub mean_value: f32,
+    /// Points on a surface with the rock around them (a sign on a wall or roof); a
+    /// cluster made mostly of them is not a person candidate.
+    pub surface_points: u32,
 }
 
 /// What a detection run saw.
@@ -147,6 +150,7 @@ pub fn detect_lidar<R: Read + Seek, W: Write>(
                             min: c.min,
                             max: c.max,
                             mean_value: c.mean_value,
+                            surface_points: c.surface_points,
                         })
                         .collect(),
                 };
