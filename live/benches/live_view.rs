@@ -98,7 +98,7 @@ fn play(msgs: &[LogMessage], cfg: &ReplayConfig, view: Option<&LiveView>) -> Fig
             && m.channel.topic == cfg.events_topic
         {
             let th = Instant::now();
-            v.events(m.log_time, m.data.clone());
+            v.events(m.log_time, || m.data.clone());
             handoff += th.elapsed();
         }
         feed(&mut node, m, cfg, &mut cycles);

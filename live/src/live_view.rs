@@ -16,16 +16,18 @@
 //! message per client and drops the oldest when a client falls behind
 //! (`WebSocketServer`'s buffering, `send_lossy` in the SDK's `connected_client`), so a
 //! slow client costs the loop nothing and one that disconnects is simply forgotten.
-//! Without a connected client the thread keeps the images' event history but builds
-//! no message (but for the first cycle's, whose static frame tree it keeps and sends
-//! again every [`LATCH_EVERY`], byte for byte as the file has it once).
+//! Without a connected client the loop hands over nothing (an atomic load per message)
+//! but the first cycle, whose static frame tree the thread keeps and sends again every
+//! [`LATCH_EVERY`], byte for byte as the file has it once. So the images' event history
+//! starts when a client connects: the first image after that may lack the events of
+//! its window that came before (replay of the recording has them).
 
 use crate::LiveError;
 use foxglove::{Context, PartialMetadata, RawChannel, Schema, WebSocketServer};
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -59,12 +61,19 @@ pub struct ViewReport {
     pub errors: u64,
 }
 
+/// How often the view's thread looks whether a client is connected when nothing comes.
+const POLL: Duration = Duration::from_millis(100);
+
 /// A running live view.
 pub struct LiveView {
     tx: Option<SyncSender<Item>>,
     thread: Option<JoinHandle<ViewReport>>,
     address: SocketAddr,
     dropped: AtomicU64,
+    /// Whether a client is connected (set by the view's thread): without one the loop
+    /// hands over nothing but the first cycle, so an absent viewer costs an atomic load.
+    watched: Arc<AtomicBool>,
+    first_sent: AtomicBool,
 }
 
 impl LiveView {
@@ -84,11 +93,18 @@ impl LiveView {
         let bound = SocketAddr::new(address.ip(), server.port());
         let (tx, rx) = std::sync::mpsc::sync_channel(QUEUE);
         let writer = OutputWriter::new(pipeline);
+        let watched = Arc::new(AtomicBool::new(false));
+        let w2 = watched.clone();
         let thread = std::thread::Builder::new()
             .name("live-view".into())
             .spawn(move || {
                 let mut sink = ServerSink::new(ctx);
-                let report = serve(&rx, &mut sink, writer, || server.client_count() > 0);
+                let has_client = || {
+                    let yes = server.client_count() > 0;
+                    w2.store(yes, Ordering::Relaxed);
+                    yes
+                };
+                let report = serve(&rx, &mut sink, writer, has_client);
                 // Clients still connected are closed (their tasks aborted).
                 drop(server.stop());
                 report
@@ -102,6 +118,8 @@ impl LiveView {
             thread: Some(thread),
             address: bound,
             dropped: AtomicU64::new(0),
+            watched,
+            first_sent: AtomicBool::new(false),
         })
     }
 
@@ -118,14 +136,25 @@ impl LiveView {
         }
     }
 
-    /// Hands over an event packet fed to the node at log time `log_ns` (for the images).
-    pub fn events(&self, log_ns: u64, cdr: Vec<u8>) {
-        self.hand(Item::Events { log_ns, cdr });
+    /// Whether a client is connected (as the view's thread last saw it).
+    pub fn watched(&self) -> bool {
+        self.watched.load(Ordering::Relaxed)
     }
 
-    /// Hands over a cycle of the node.
+    /// Hands over an event packet fed to the node at log time `log_ns` (for the images),
+    /// while a client is connected. `cdr` is only called then.
+    pub fn events(&self, log_ns: u64, cdr: impl FnOnce() -> Vec<u8>) {
+        if self.watched() {
+            self.hand(Item::Events { log_ns, cdr: cdr() });
+        }
+    }
+
+    /// Hands over a cycle of the node, while a client is connected; the first always (it
+    /// carries the static frame tree, kept for viewers that come later).
     pub fn cycle(&self, c: &CycleOutput) {
-        self.hand(Item::Cycle(Box::new(c.clone())));
+        if self.watched() || !self.first_sent.swap(true, Ordering::Relaxed) {
+            self.hand(Item::Cycle(Box::new(c.clone())));
+        }
     }
 
     /// Lets the thread finish what it was handed, stops the server, and reports.
@@ -152,19 +181,18 @@ fn serve(
     let mut report = ViewReport::default();
     let mut latched_at = Instant::now();
     loop {
-        match rx.recv_timeout(LATCH_EVERY) {
+        let watched = has_client();
+        match rx.recv_timeout(POLL) {
             Ok(Item::Events { log_ns, cdr }) => match EventPacket::decode(&cdr) {
                 // The stamp the node was given (`run::stamp_us`, replay's rule).
                 Ok(p) => writer.observe_events(crate::run::stamp_us(&p.header, log_ns), &p),
                 Err(_) => report.errors += 1,
             },
             // The first cycle always: it carries the static tree, kept for late viewers.
-            Ok(Item::Cycle(c)) if report.cycles == 0 || has_client() => {
-                match writer.publish(sink, &c) {
-                    Ok(()) => report.cycles += 1,
-                    Err(_) => report.errors += 1,
-                }
-            }
+            Ok(Item::Cycle(c)) if report.cycles == 0 || watched => match writer.publish(sink, &c) {
+                Ok(()) => report.cycles += 1,
+                Err(_) => report.errors += 1,
+            },
             Ok(Item::Cycle(_)) => {}
             Err(RecvTimeoutError::Timeout) => {}
             Err(RecvTimeoutError::Disconnected) => return report,

@@ -345,7 +345,7 @@ impl Rt<'_> {
         }
         // Before the node's cycles, as replay keeps the events for the images.
         if let (Some(v), Kind::Events) = (&self.view, kind) {
-            v.events(log_ns, cdr.to_vec());
+            v.events(log_ns, || cdr.to_vec());
         }
         if let Err(e) = feed(&mut self.node, kind, log_ns, cdr, &mut self.cycles) {
             self.report.faults += 1;

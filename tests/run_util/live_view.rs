@@ -107,16 +107,29 @@ pub fn assert_live_matches_replay(
         live_ch, replay_ch,
         "advertised channels (schemas, encodings) vs replay's"
     );
-    let mut matched = 0;
+    let (mut matched, mut partial_images, mut image_matched) = (0, 0, false);
+    // In (topic, time) order: each topic's messages by time.
     for ((topic, t), data) in &live_msgs {
         let Some(r) = replay_msgs.get(&(topic.clone(), *t)) else {
             panic!("{topic} at {t}: served live, not in replay's output");
         };
+        // The view keeps events only while a client is connected: the first images
+        // after it connected may lack earlier events of their window.
+        if topic == "/subtrack/events/image" && !image_matched && r != data {
+            partial_images += 1;
+            continue;
+        }
+        image_matched |= topic == "/subtrack/events/image";
         assert!(r == data, "{topic} at {t}: live bytes differ from replay's");
         matched += 1;
     }
+    assert!(
+        partial_images <= 2,
+        "{partial_images} leading images differ from replay's"
+    );
     println!(
-        "live view: {matched} messages byte-identical to replay's; per topic live/replay: {:?}",
+        "live view: {matched} messages byte-identical to replay's ({partial_images} leading \
+         images partial); per topic live/replay: {:?}",
         live_counts
             .iter()
             .map(|(k, n)| (k.clone(), *n, replay_counts.get(k).copied().unwrap_or(0)))
