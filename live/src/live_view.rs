@@ -296,3 +296,26 @@ impl FoxgloveSink for ServerSink {
         Ok(())
     }
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_taken_port_is_an_error_naming_the_address() {
+        let cfg = ReplayConfig::default();
+        let first = LiveView::start("127.0.0.1:0".parse().unwrap(), &cfg).unwrap();
+        let taken = first.address();
+        assert_ne!(taken.port(), 0, "the bound port is reported");
+        let e = LiveView::start(taken, &cfg).err().unwrap();
+        assert!(
+            matches!(e, LiveError::LiveView { address, .. } if address == taken),
+            "{e}"
+        );
+        assert!(e.to_string().contains(&taken.to_string()), "{e}");
+        // Nothing handed over, nothing served; stopping returns at once.
+        assert!(!first.watched());
+        assert_eq!(first.stop(), ViewReport::default());
+    }
+}
