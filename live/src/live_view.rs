@@ -1,7 +1,8 @@
 //! `subtrack run`'s live view: the official Foxglove SDK's WebSocket server
 //! (subprotocol `foxglove.sdk.v1`, the `foxglove.websocket.v1` protocol under its new
-//! name; current Foxglove and foxglove_bridge 3 speak it) serving, while the robot runs, the topics `subtrack replay`
-//! writes to its output file.
+//! name; current Foxglove and foxglove_bridge 3 speak it) serving, while the robot
+//! runs, the topics `subtrack replay` writes to its output file, and the run's health
+//! (`/subtrack/health`, JSON) once a second.
 //!
 //! One mapping from a cycle to its messages serves both: the server's channels are fed
 //! by [`OutputWriter::publish`], the function replay writes its file with, through a
@@ -48,6 +49,8 @@ enum Item {
     Events { log_ns: u64, cdr: Vec<u8> },
     /// A cycle of the node.
     Cycle(Box<CycleOutput>),
+    /// The run's health JSON (`/subtrack/health`) at this log time.
+    Health { t_ns: u64, json: String },
 }
 
 /// What the live view did, for the run's report.
@@ -157,6 +160,14 @@ impl LiveView {
         }
     }
 
+    /// Hands over the run's health JSON (`/subtrack/health`, once a second) logged at
+    /// `t_ns`, while a client is connected.
+    pub fn health(&self, t_ns: u64, json: String) {
+        if self.watched() {
+            self.hand(Item::Health { t_ns, json });
+        }
+    }
+
     /// Lets the thread finish what it was handed, stops the server, and reports.
     pub fn stop(mut self) -> ViewReport {
         self.tx = None;
@@ -194,6 +205,11 @@ fn serve(
                 Err(_) => report.errors += 1,
             },
             Ok(Item::Cycle(_)) => {}
+            Ok(Item::Health { t_ns, json }) => {
+                if sink.log_health(t_ns, &json).is_err() {
+                    report.errors += 1;
+                }
+            }
             Err(RecvTimeoutError::Timeout) => {}
             Err(RecvTimeoutError::Disconnected) => return report,
         }
@@ -250,6 +266,18 @@ impl ServerSink {
             self.latched = Some((t_ns, self.buf.clone()));
         }
         c.log_with_meta(&self.buf, PartialMetadata::with_log_time(t_ns));
+    }
+
+    /// `/subtrack/health`: the run's health JSON, as the recording has it, with its JSON
+    /// Schema (`run::HEALTH_SCHEMA`).
+    fn log_health(&mut self, t_ns: u64, json: &str) -> Result<(), WriteError> {
+        use crate::run::{HEALTH_SCHEMA, HEALTH_SCHEMA_NAME, TOPIC_HEALTH};
+        let s = Schema::new(HEALTH_SCHEMA_NAME, "jsonschema", HEALTH_SCHEMA.as_bytes());
+        let c = self.channel(TOPIC_HEALTH, s, "json")?;
+        self.buf.clear();
+        self.buf.extend_from_slice(json.as_bytes());
+        self.log(&c, t_ns);
+        Ok(())
     }
 
     fn relatch(&self) {

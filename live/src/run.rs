@@ -55,6 +55,10 @@ pub const TOPIC_SETPOINT: &str = "/subtrack/run/setpoint";
 pub const TOPIC_LINK: &str = "/subtrack/run/link";
 /// Output topic: the health of the run once a second, JSON (`std_msgs/msg/String`).
 pub const TOPIC_HEALTH: &str = "/subtrack/health";
+/// Schema name of the health JSON in the live view (`json` encoding).
+pub const HEALTH_SCHEMA_NAME: &str = "subtrack.Health";
+/// JSON Schema of the health JSON (what `Rt::health_json` writes), for the live view.
+pub const HEALTH_SCHEMA: &str = r#"{"title":"subtrack.Health","type":"object","properties":{"inputs":{"type":"array","items":{"type":"object","properties":{"name":{"type":"string"},"rate_hz":{"type":"number"},"messages":{"type":"integer"}},"required":["name","rate_hz","messages"]}},"case":{"type":"string"},"link":{"type":"string"},"armed":{"type":"boolean"},"started":{"type":"boolean"},"watchdog_stop":{"type":"boolean"},"stalled":{"type":"array","items":{"type":"string"}},"cycles":{"type":"integer"},"latency_ms":{"type":["object","null"],"properties":{"p50":{"type":"number"},"p99":{"type":"number"},"max":{"type":"number"}}}},"required":["inputs","case","link","armed","started","watchdog_stop","stalled","cycles","latency_ms"]}"#;
 /// Output topic: the latency summary written when the run ends, JSON.
 pub const TOPIC_SUMMARY: &str = "/subtrack/run/summary";
 /// After the pipeline stage recovers from a stall, the robot stays stopped this long
@@ -1090,9 +1094,13 @@ fn pump(
                     last_wait = w;
                 }
             }
-            let health = recorder::string_msg(&rt.health_json(&rates));
+            let json = rt.health_json(&rates);
+            let health = recorder::string_msg(&json);
             let t = rt.log_time(wall_ns());
             rt.record_output(TOPIC_HEALTH, recorder::STRING, t, &health)?;
+            if let Some(v) = rt.view.as_ref() {
+                v.health(t, json);
+            }
             if let Some(p) = rt.health.as_ref() {
                 // Best effort: a monitor's absence or a full queue never stops the run.
                 let _ = p.publish(&health, Some(t));

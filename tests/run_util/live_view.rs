@@ -95,7 +95,29 @@ pub fn assert_live_matches_replay(
         .unwrap();
     let text = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "validate.mjs of the live view: {text}");
-    let (live_ch, live_msgs, live_counts) = read(live);
+    let (mut live_ch, mut live_msgs, live_counts) = read(live);
+    // The run's health, served live beside replay's topics (replay has no health).
+    let health = "/subtrack/health";
+    live_ch.retain(|c| c.0 != health);
+    let healths: Vec<Vec<u8>> = live_msgs
+        .extract_if(.., |(topic, _), _| topic == health)
+        .map(|(_, data)| data)
+        .collect();
+    assert!(
+        healths.len() >= 5,
+        "{} health messages served",
+        healths.len()
+    );
+    for h in &healths {
+        let v: serde_json::Value = serde_json::from_slice(h).unwrap();
+        assert!(v["inputs"].is_array() && v["cycles"].is_u64(), "{v}");
+    }
+    assert!(
+        healths
+            .iter()
+            .any(|h| serde_json::from_slice::<serde_json::Value>(h).unwrap()["started"] == true),
+        "no served health says started"
+    );
     let (replay_ch, replay_msgs, replay_counts) = read(replay);
     let topics = |c: &Channels| c.iter().map(|c| c.0.clone()).collect::<Vec<_>>();
     assert_eq!(
