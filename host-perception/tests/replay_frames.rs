@@ -206,3 +206,93 @@ fn the_camera_is_placed_by_the_logs_transforms_over_a_wrong_configured_mount() {
         "the wrong camera mount changed nothing: {a}\n{b}"
     );
 }
+
+/// The replay output's `/tf_static` transforms: (parent, child, translation, yaw).
+fn output_statics(bytes: &[u8], cfg: &ReplayConfig) -> Vec<(String, String, [f64; 3], f64)> {
+    let (_, out) = replay_with(
+        Cursor::new(bytes),
+        bytes.len() as u64,
+        Cursor::new(Vec::new()),
+        cfg,
+        PacketDetector::default(),
+        NmpcController::new(NmpcParams::default()).unwrap(),
+    )
+    .unwrap();
+    let out = out.into_inner();
+    let mut v = Vec::new();
+    for m in mcap::MessageStream::new(&out).unwrap() {
+        let m = m.unwrap();
+        if m.channel.topic != "/tf_static" {
+            continue;
+        }
+        let s =
+            <foxglove::schemas::FrameTransforms as foxglove::Decode>::decode(&m.data[..]).unwrap();
+        v.clear();
+        for t in s.transforms {
+            let p = t.translation.unwrap();
+            let q = t.rotation.unwrap();
+            // Yaw of the child's x axis, or of its z axis for the camera's optical frame.
+            let axis = if t.child_frame_id == "camera" {
+                [0.0, 0.0, 1.0]
+            } else {
+                [1.0, 0.0, 0.0]
+            };
+            let (x, y, z, w) = (q.x, q.y, q.z, q.w);
+            let r = |a: [f64; 3]| {
+                [
+                    (1.0 - 2.0 * (y * y + z * z)) * a[0]
+                        + 2.0 * (x * y - z * w) * a[1]
+                        + 2.0 * (x * z + y * w) * a[2],
+                    2.0 * (x * y + z * w) * a[0]
+                        + (1.0 - 2.0 * (x * x + z * z)) * a[1]
+                        + 2.0 * (y * z - x * w) * a[2],
+                ]
+            };
+            let f = r(axis);
+            v.push((
+                t.parent_frame_id,
+                t.child_frame_id,
+                [p.x, p.y, p.z],
+                f[1].atan2(f[0]),
+            ));
+        }
+    }
+    v
+}
+
+#[test]
+fn the_outputs_frames_are_the_logs() {
+    let find = |v: &[(String, String, [f64; 3], f64)], child: &str| {
+        v.iter()
+            .find(|t| t.1 == child)
+            .cloned()
+            .unwrap_or_else(|| panic!("{child}: {v:?}"))
+    };
+    // The os_lidar log: its clouds' frame is published where the log puts it (yaw π,
+    // 36.18 mm above os_sensor's 0.55 m), os_sensor under it.
+    let lidar = variant();
+    let mut wrong = config();
+    wrong.fusion.rig.camera.yaw += 12f32.to_radians();
+    wrong.fusion.rig.lidar.translation.z = 0.60;
+    let v = output_statics(&lidar, &wrong);
+    let (parent, _, t, yaw) = find(&v, "os_lidar");
+    assert_eq!(parent, "base_link");
+    assert!(
+        (t[2] - 0.586_18).abs() < 1e-4 && (yaw.abs() - std::f64::consts::PI).abs() < 1e-4,
+        "{v:?}"
+    );
+    let (parent, _, t, _) = find(&v, "os_sensor");
+    assert_eq!(parent, "os_lidar");
+    assert!((t[2] + 0.036_18).abs() < 1e-6, "{v:?}");
+    // The camera where the log puts it, not 12° off as configured.
+    let (_, _, _, cam_yaw) = find(&v, "camera");
+    assert!(cam_yaw.abs() < 1e-4, "{v:?}");
+    // A log without transforms: the configuration's tree, as before.
+    let sensor = std::fs::read(dir().join("person_walk.mcap")).unwrap();
+    let v = output_statics(&sensor, &wrong);
+    let (parent, _, t, _) = find(&v, "os_sensor");
+    assert_eq!(parent, "base_link");
+    assert!((t[2] - 0.60).abs() < 1e-6, "{v:?}");
+    let (_, _, _, cam_yaw) = find(&v, "camera");
+    assert!((cam_yaw - 12f64.to_radians()).abs() < 1e-4, "{v:?}");
+}

@@ -635,6 +635,16 @@ impl<'a> RosBag<'a> {
         })
     }
 
+    /// As [`output::OutputWriter::set_rig`], for the bag.
+    fn set_rig(&mut self, rig: SensorRig, lidar_frame: &str) {
+        let tree = writer::FrameTree::new(&self.tree.world, &self.tree.robot, rig)
+            .with_lidar_frame(lidar_frame);
+        if tree != self.tree {
+            self.tree = tree;
+            self.statics_written = false;
+        }
+    }
+
     /// `/tf_static` once, `/tf`, then the cycle's results.
     fn cycle(
         &mut self,
@@ -692,7 +702,7 @@ impl<W: Write + Seek, E: EventSource, C: Controller> Run<'_, W, E, C> {
             self.out_writer
                 .write(&mut self.writer, &c, &mut self.summary)?;
             if let Some(b) = &mut self.bag {
-                b.cycle(&c, &self.config.fusion.rig)?;
+                b.cycle(&c, &self.rig)?;
             }
         }
         self.summary.times.write += tw.elapsed();
@@ -884,6 +894,15 @@ impl<W: Write + Seek, E: EventSource, C: Controller> Run<'_, W, E, C> {
         if rig != self.rig {
             self.rig = rig;
             self.node.set_rig(rig).map_err(|e| e.to_string())?;
+        }
+        // The outputs' frames follow the clouds' frame when the log placed it.
+        let lidar_frame = match self.summary.lidar_frame {
+            Some((ref f, true)) => f.as_str(),
+            _ => writer::frame::OS_SENSOR,
+        };
+        self.out_writer.set_rig(rig, lidar_frame);
+        if let Some(b) = &mut self.bag {
+            b.set_rig(rig, lidar_frame);
         }
         Ok(())
     }

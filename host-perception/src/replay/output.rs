@@ -83,6 +83,19 @@ impl OutputWriter {
         }
     }
 
+    /// Takes the rig the node runs with (placed from a log's transforms, with the
+    /// clouds' frame), so the frames and drawings follow it; `/tf_static` is written
+    /// again at the next cycle when it changed.
+    pub fn set_rig(&mut self, rig: SensorRig, lidar_frame: &str) {
+        let tree =
+            FrameTree::new(&self.tree.world, &self.tree.robot, rig).with_lidar_frame(lidar_frame);
+        if tree != self.tree {
+            self.rig = rig;
+            self.tree = tree;
+            self.statics_written = false;
+        }
+    }
+
     /// Keeps the events of `packet` (stamped `t_us`) for the cycles' images.
     pub fn observe_events(&mut self, t_us: u64, packet: &crate::ros::EventPacket<'_>) {
         self.imager.push(t_us, packet);

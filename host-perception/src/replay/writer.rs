@@ -479,6 +479,9 @@ pub struct FrameTree {
     pub robot: String,
     /// The mountings.
     pub rig: subtrack_core::frames::SensorRig,
+    /// The frame the rig's LiDAR mount places (the clouds' frame): `os_sensor` unless
+    /// the log's transforms placed another ([`FrameTree::with_lidar_frame`]).
+    pub lidar_frame: String,
 }
 
 impl FrameTree {
@@ -488,12 +491,23 @@ impl FrameTree {
             world: world.to_owned(),
             robot: robot.to_owned(),
             rig,
+            lidar_frame: frame::OS_SENSOR.to_owned(),
         }
     }
 
+    /// The same tree with the rig's LiDAR mount placing `lidar_frame` (the clouds'
+    /// frame, when a log's transforms placed it).
+    pub fn with_lidar_frame(mut self, lidar_frame: &str) -> Self {
+        lidar_frame
+            .trim_start_matches('/')
+            .clone_into(&mut self.lidar_frame);
+        self
+    }
+
     /// The static transforms (for `/tf_static`): the rig's LiDAR mount is
-    /// `base_link → os_sensor` (the clouds' frame), the Ouster's own `os_sensor →
-    /// os_lidar`, and the camera's optical frame in `base_link`.
+    /// `base_link →` the clouds' frame (`os_sensor` by default), the Ouster's own
+    /// `os_sensor → os_lidar` (its inverse when the clouds are in `os_lidar`, nothing
+    /// for another frame), and the camera's optical frame in `base_link`.
     pub fn statics(&self) -> Vec<Transform> {
         let l = self.rig.lidar;
         let cam = self.rig.camera_origin_in_robot();
@@ -506,30 +520,42 @@ impl FrameTree {
             translation,
             rotation,
         };
-        vec![
-            t(
-                &self.robot,
-                frame::OS_SENSOR,
-                [
-                    f64::from(l.translation.x),
-                    f64::from(l.translation.y),
-                    f64::from(l.translation.z),
-                ],
-                yaw_q(f64::from(l.yaw)),
-            ),
-            t(
+        let mount = [
+            f64::from(l.translation.x),
+            f64::from(l.translation.y),
+            f64::from(l.translation.z),
+        ];
+        let mut out = vec![t(
+            &self.robot,
+            &self.lidar_frame,
+            mount,
+            yaw_q(f64::from(l.yaw)),
+        )];
+        // The Ouster's own pair; the inverse of a yaw of π and a lift is the same yaw
+        // and a drop.
+        let pi = yaw_q(std::f64::consts::PI);
+        match self.lidar_frame.as_str() {
+            frame::OS_SENSOR => out.push(t(
                 frame::OS_SENSOR,
                 frame::OS_LIDAR,
                 [0.0, 0.0, OS0_LIDAR_Z_M],
-                yaw_q(std::f64::consts::PI),
-            ),
-            t(
-                &self.robot,
-                frame::CAMERA,
-                [f64::from(cam.x), f64::from(cam.y), f64::from(cam.z)],
-                quat_mul(yaw_q(cam_yaw), optical),
-            ),
-        ]
+                pi,
+            )),
+            frame::OS_LIDAR => out.push(t(
+                frame::OS_LIDAR,
+                frame::OS_SENSOR,
+                [0.0, 0.0, -OS0_LIDAR_Z_M],
+                pi,
+            )),
+            _ => {}
+        }
+        out.push(t(
+            &self.robot,
+            frame::CAMERA,
+            [f64::from(cam.x), f64::from(cam.y), f64::from(cam.z)],
+            quat_mul(yaw_q(cam_yaw), optical),
+        ));
+        out
     }
 
     /// The moving transform (for `/tf`): the robot's planar pose in the world.
