@@ -46,8 +46,9 @@ const writer = new McapWriter({
 let chain = writer.start({ profile: "", library: "live_client.mjs" });
 const enqueue = (f) => (chain = chain.then(f));
 
-const summary = { connected: false, closed_by_server: false, channels: [], messages: 0, by_topic: {}, errors: [] };
+const summary = { connected: false, closed_by_server: false, channels: [], messages: 0, by_topic: {}, errors: [], resubscribed: 0 };
 const bySubscription = new Map(); // subscription id -> mcap channel id, topic
+const byChannel = new Map(); // server channel id -> the same entry
 const encoder = new TextEncoder();
 
 function schemaBytes(ch) {
@@ -92,8 +93,18 @@ function connect() {
     if (opened && summary.errors.length < 10) summary.errors.push(String(e?.message ?? e));
   });
   client.on("status", (s) => {
-    // The server's warnings and errors (e.g. a subscription it refused), kept.
-    if (summary.errors.length < 10) summary.errors.push(`status ${s.level}: ${s.message}`);
+    // The server's warnings and errors, kept. "Unknown channel ID": the SDK (0.30,
+    // ConnectedClient::advertise_channels) queues an advertisement before it records the
+    // channel as advertised to this client, so a subscription that comes back inside
+    // that window is refused and the channel would stay silent: subscribe again.
+    const unknown = /Unknown channel ID: (\d+)/.exec(s.message);
+    const entry = unknown && byChannel.get(Number(unknown[1]));
+    if (entry != null) {
+      summary.resubscribed += 1;
+      setTimeout(() => bySubscription.set(client.subscribe(Number(unknown[1])), entry), 20);
+    } else if (summary.errors.length < 10) {
+      summary.errors.push(`status ${s.level}: ${s.message}`);
+    }
   });
   client.on("advertise", (channels) => {
     for (const ch of channels) {
@@ -106,6 +117,7 @@ function connect() {
       const sub = client.subscribe(ch.id);
       const entry = { topic: ch.topic, id: null };
       bySubscription.set(sub, entry);
+      byChannel.set(ch.id, entry);
       enqueue(async () => {
         const schemaId = await writer.registerSchema({
           name: ch.schemaName,

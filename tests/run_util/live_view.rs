@@ -84,8 +84,9 @@ pub fn assert_live_matches_replay(
     run_log: &str,
 ) {
     println!(
-        "live client: {} messages, per topic {}, errors {}",
-        client["messages"], client["by_topic"], client["errors"]
+        "live client: {} messages, per topic {}, errors {}, subscriptions refused and made \
+         again {}",
+        client["messages"], client["by_topic"], client["errors"], client["resubscribed"]
     );
     assert_eq!(client["connected"], true, "{client}");
     let o = Command::new("node")
