@@ -1118,10 +1118,12 @@ impl RobotConfig {
         check(
             a.cmd_vel_timeout_s.is_finite()
                 && a.cmd_vel_timeout_s > 0.0
+                && a.cmd_vel_timeout_s <= 2.0
                 && a.cmd_vel_timeout_s * a.cmd_vel_hz >= 2.0,
             "autopilot.cmd_vel_timeout_s",
             a.cmd_vel_timeout_s,
-            "must be > 0 and at least two periods of autopilot.cmd_vel_hz",
+            "must be at least two periods of autopilot.cmd_vel_hz and at most 2 s (longer \
+             and the zero-twist watchdog lets a stalled pipeline's last command drive on)",
         )?;
         if a.kind != AutopilotKind::Ros2CmdVel {
             return Ok(());
@@ -1391,6 +1393,10 @@ mod tests {
             (format!("{k}cmd_vel_hz = 5.0\n"), "autopilot.cmd_vel_hz"),
             (
                 format!("{k}cmd_vel_timeout_s = 0.05\n"),
+                "autopilot.cmd_vel_timeout_s",
+            ),
+            (
+                format!("{k}cmd_vel_timeout_s = 1e20\n"),
                 "autopilot.cmd_vel_timeout_s",
             ),
         ] {

@@ -204,6 +204,12 @@ impl CmdVelOut {
         std::mem::take(&mut lock(&self.shared).events)
     }
 
+    /// Whether the publishing thread still runs (it ends only when stopped, or by a
+    /// panic: then `run` stops, as nothing would reach the base any more).
+    pub fn alive(&self) -> bool {
+        self.thread.as_ref().is_some_and(|t| !t.is_finished())
+    }
+
     /// Stops the thread (after the last zero twists of the stop).
     pub fn stop(&mut self) {
         self.stop.store(true, Ordering::Relaxed);
@@ -219,8 +225,19 @@ impl Drop for CmdVelOut {
     }
 }
 
+/// Publishes one zero Twist when dropped: however the publishing thread ends (the
+/// stop, or a panic unwinding it), the base's last twist is a zero.
+struct ZeroOnExit<'a>(&'a RawPublisher);
+
+impl Drop for ZeroOnExit<'_> {
+    fn drop(&mut self) {
+        let _ = self.0.publish(&twist_cdr(VelocityCommand::default()), None);
+    }
+}
+
 /// The thread: every turn (≤ 2 ms), publishes the Twist due, if any.
 fn publish_loop(p: &RawPublisher, shared: &Mutex<Shared>, stop: &AtomicBool, timeout: Duration) {
+    let _zero = ZeroOnExit(p);
     while !stop.load(Ordering::Relaxed) {
         let matched = p.matched();
         let now = Instant::now();

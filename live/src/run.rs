@@ -303,6 +303,8 @@ struct Rt<'a> {
     /// Receive time of the datum whose command waits for the next setpoint.
     pending: Option<u64>,
     setpoints_before: u64,
+    /// The first error met while stopping (the stop went on past it).
+    stop_error: Option<LiveError>,
     last_case: &'static str,
     t0: Instant,
     /// `/subtrack/health` over DDS, when the run has a DDS participant.
@@ -402,6 +404,9 @@ impl Rt<'_> {
 
     /// Hands a command to the link, to leave at the next step; recorded.
     fn send(&mut self, cmd: VelocityCommand, log_ns: u64) -> Result<(), LiveError> {
+        // The last line of defence on both paths (the MAVLink link applies it again): a
+        // non-finite field becomes 0, a finite one is clamped to the link's limits.
+        let (cmd, _) = subtrack_bridge::convert::sanitize_velocity(cmd, &self.opts.link.limits);
         if let Some(c) = &self.cmd_vel {
             c.set(cmd);
         } else if let Some(b) = self.bridge.as_mut() {
@@ -421,6 +426,13 @@ impl Rt<'_> {
         let (events, sent, streaming): (Vec<(String, bool)>, u64, bool) =
             match (self.cmd_vel.as_ref(), self.bridge.as_mut()) {
                 (Some(c), _) => {
+                    if !c.alive() {
+                        // Its exit sent a zero; nothing else can reach the base now.
+                        return Err(LiveError::Link {
+                            endpoint: format!("{} (ros2-cmd-vel)", c.topic()),
+                            reason: "the Twist publishing thread ended".into(),
+                        });
+                    }
                     // The Twists leave from their own thread; this only paces the loop.
                     std::thread::sleep(wait);
                     let lines = c.take_events().into_iter().map(|l| (l, false));
@@ -738,11 +750,30 @@ impl Rt<'_> {
         )
     }
 
-    /// Zero setpoints for [`STOP_ZERO`], Hold, and a disarm if this run armed.
+    /// The stop of the profile in use: zero setpoints (or Twists) for [`STOP_ZERO`], then
+    /// for MAVLink Hold and a disarm if this run armed.
     fn safe_stop(&mut self, status: &mut dyn Write) -> Result<(), LiveError> {
-        if self.cmd_vel.is_some() {
-            return self.stop_cmd_vel(status);
+        let r = if self.cmd_vel.is_some() {
+            self.stop_cmd_vel(status)
+        } else {
+            self.stop_mavlink(status)
+        };
+        // A link or recording error while stopping did not cut the stop short: it is
+        // reported now.
+        r.and(self.stop_error.take().map_or(Ok(()), Err))
+    }
+
+    /// One turn of the link while stopping: an error (a full disk for the recorder, a
+    /// failed send) is kept, the first one, and the stop goes on.
+    fn step_stopping(&mut self, status: &mut dyn Write) {
+        if let Err(e) = self.step_link(Duration::from_millis(5), status) {
+            self.stop_error.get_or_insert(e);
         }
+    }
+
+    /// The MAVLink profiles' stop: zero setpoints for [`STOP_ZERO`], Hold, and disarm
+    /// if `run` armed.
+    fn stop_mavlink(&mut self, status: &mut dyn Write) -> Result<(), LiveError> {
         let Some(link) = self.bridge.as_ref().map(Bridge::link) else {
             return Ok(());
         };
@@ -754,7 +785,7 @@ impl Rt<'_> {
                 let b = self.mav()?;
                 let t = b.now_us();
                 b.link_mut().set_velocity(VelocityCommand::default(), t);
-                self.step_link(Duration::from_millis(5), status)?;
+                self.step_stopping(status);
             }
             self.report.stop.zero_setpoints = self.mav()?.link().stats().setpoints_sent - before;
             self.report.stop.hold_requested = true;
@@ -789,7 +820,7 @@ impl Rt<'_> {
                 if let Some(c) = &self.cmd_vel {
                     c.set(VelocityCommand::default());
                 }
-                self.step_link(Duration::from_millis(5), status)?;
+                self.step_stopping(status);
             }
             let sent = self.cmd_vel.as_ref().map_or(before, CmdVelOut::sent);
             self.report.stop.zero_setpoints = sent - before;
@@ -822,7 +853,7 @@ impl Rt<'_> {
                 let _ = self.mav()?.send_message(m);
                 next += Duration::from_millis(300);
             }
-            self.step_link(Duration::from_millis(5), status)?;
+            self.step_stopping(status);
             if done(self.mav()?.link()) {
                 return Ok(true);
             }
@@ -908,6 +939,7 @@ pub fn run(
         held_by_watchdog: false,
         pending: None,
         setpoints_before: 0,
+        stop_error: None,
         last_case: "-",
         t0: Instant::now(),
         health: None,
@@ -929,6 +961,10 @@ pub fn run(
         let _ = writeln!(status, "odometry: from the autopilot's MAVLink pose");
     }
     let result = pump(&mut rt, &running, &dog, &beat, status);
+    // Nothing but zeros from here: the inputs and the watchdog take a while to stop.
+    if let Some(c) = &rt.cmd_vel {
+        c.set(VelocityCommand::default());
+    }
     let opened = running.opened.clone();
     // The Twist publisher lives on the inputs' participant: kept until its zeros are out.
     let participant = running.node.take();
