@@ -33,7 +33,7 @@ use subtrack_core::frames::SensorRig;
 use subtrack_core::pairing::{CAPACITY, Pairing};
 use subtrack_core::reference::{Observation, PersonEstimate, Reference, ReferenceParams};
 use subtrack_core::track::TrackParams;
-use subtrack_core::{CoreError, ImageCentroid, LidarCentroid, Point3, Pose2, TimeUs};
+use subtrack_core::{CoreError, ImageCentroid, LidarCentroid, Point2, Point3, Pose2, TimeUs};
 use thiserror::Error;
 
 /// Turns event packets into windows of image centroids (the events detector, or a
@@ -214,9 +214,9 @@ pub struct CycleOutput {
     pub lidar_stats: FilterStats,
     /// The scan's clusters (LiDAR frame, largest first, at most the pairing capacity).
     pub lidar_clusters: Vec<Cluster>,
-    /// The scan's clusters set aside as reflectors on a surface (not in
-    /// [`CycleOutput::lidar_clusters`]).
-    pub surface_clusters: usize,
+    /// The scan's reflective points set aside as lying on a surface (a sign on a wall
+    /// or roof) before clustering: not in any of [`CycleOutput::lidar_clusters`].
+    pub surface_points: usize,
     /// The same clusters in the world frame.
     pub lidar_world: Vec<Point3>,
     /// Bearings of the LiDAR clusters seen from the camera, radians.
@@ -290,8 +290,9 @@ pub struct NodeStats {
     pub windows: u64,
     /// Inputs dropped because they went back in time.
     pub out_of_order: u64,
-    /// LiDAR clusters set aside as reflectors on a surface (a sign on a wall or roof).
-    pub surface_clusters: u64,
+    /// Reflective LiDAR points set aside as lying on a surface (a sign on a wall or
+    /// roof), before clustering.
+    pub surface_points: u64,
 }
 
 /// The fusion node; `E` makes event windows, `C` is the controller.
@@ -310,6 +311,8 @@ pub struct FusionNode<E, C> {
     stats: NodeStats,
     times: StageTimes,
     spare: Vec<Vec<KeptPoint>>,
+    /// The scan's points that may be a person (the clustering's input).
+    candidates: Vec<KeptPoint>,
     guard: guard::Guard,
 }
 
@@ -337,6 +340,7 @@ impl<E: EventSource, C: Controller> FusionNode<E, C> {
             stats: NodeStats::default(),
             times: StageTimes::default(),
             spare: Vec::new(),
+            candidates: Vec::new(),
         })
     }
 
@@ -448,12 +452,39 @@ impl<E: EventSource, C: Controller> FusionNode<E, C> {
         let layout = lidar::CloudLayout::of(cloud, self.params.lidar.filter.field.name())?;
         let (stats, threshold) =
             lidar::filter::filter(&layout, &cloud.data, &self.params.lidar.filter, kept);
-        let surface = &self.params.lidar.surface;
-        lidar::surface::mark(&layout, &cloud.data, surface, threshold, kept);
+        let p = &self.params.lidar;
+        let filter = (threshold, p.filter.min_range);
+        lidar::surface::mark(&layout, &cloud.data, &p.surface, filter, kept);
         let standoff = self.params.reference.standoff;
         self.guard
             .collect(&layout, &cloud.data, &self.params.rig, standoff, obstacles);
         Ok(stats)
+    }
+
+    /// Fills the clustering's input with the scan's kept points that may be a person:
+    /// those not on a surface ([`lidar::surface`]), and every one within the surface
+    /// test's gate of the tracked person (whose arms held out may look like a wall).
+    /// Returns the points set aside.
+    fn person_candidates(&mut self, kept: &[KeptPoint], pose: &Pose2) -> usize {
+        let gate = self.params.lidar.surface.track_gate_m;
+        let rig = &self.params.rig;
+        // The track in the LiDAR frame, horizontally.
+        let track = self.tracker.track().position().map(|p| {
+            let r = subtrack_core::frames::world_to_robot(Point2::new(p.x, p.y), pose);
+            let l = rig.lidar;
+            let (dx, dy) = (r.x - l.translation.x, r.y - l.translation.y);
+            let (s, c) = (-l.yaw).sin_cos();
+            (c * dx - s * dy, s * dx + c * dy)
+        });
+        let near_track =
+            |k: &KeptPoint| track.is_some_and(|(x, y)| (k.p[0] - x).hypot(k.p[1] - y) <= gate);
+        self.candidates.clear();
+        self.candidates.extend(
+            kept.iter()
+                .filter(|k| !k.on_surface || near_track(k))
+                .copied(),
+        );
+        kept.len() - self.candidates.len()
     }
 
     fn run_ready(&mut self, flush: bool, out: &mut Vec<CycleOutput>) -> Result<(), FusionError> {
@@ -545,21 +576,19 @@ impl<E: EventSource, C: Controller> FusionNode<E, C> {
         let scan_hz = 1e6 / self.params.scan_period_us as f32;
         events::keep_best(&mut centroids, CAPACITY, scan_hz);
 
-        // LiDAR side: m = n + 1 for K-means.
+        // LiDAR side: m = n + 1 for K-means, over the points that may be a person.
+        let mut surface_points = 0;
         let (lidar_stats, mut lidar_clusters) = match scan {
             Some(s) => {
                 let t0 = std::time::Instant::now();
-                let clusters = self.detector.cluster(&s.kept, centroids.len());
+                surface_points = self.person_candidates(&s.kept, &pose);
+                let clusters = self.detector.cluster(&self.candidates, centroids.len());
                 self.times.lidar_cluster += t0.elapsed();
                 (s.stats, clusters.to_vec())
             }
             None => (FilterStats::default(), Vec::new()),
         };
-        // Reflectors on a wall or roof are not person candidates.
-        let before = lidar_clusters.len();
-        lidar_clusters.retain(|c| !c.on_surface());
-        let surface_clusters = before - lidar_clusters.len();
-        self.stats.surface_clusters += surface_clusters as u64;
+        self.stats.surface_points += surface_points as u64;
         lidar_clusters.truncate(CAPACITY);
         let lidar: Vec<LidarCentroid> = lidar_clusters.iter().map(|c| c.centroid).collect();
 
@@ -628,7 +657,7 @@ impl<E: EventSource, C: Controller> FusionNode<E, C> {
             have_scan: scan.is_some(),
             lidar_stats,
             lidar_clusters,
-            surface_clusters,
+            surface_points,
             lidar_world: d.lidar_world.to_vec(),
             lidar_bearings: d.lidar_bearings.to_vec(),
             pairing: d.pairing,

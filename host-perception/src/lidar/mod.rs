@@ -178,8 +178,14 @@ impl LidarDetector {
         let layout = CloudLayout::of(cloud, self.params.filter.field.name())?;
         let (stats, threshold) =
             filter::filter(&layout, &cloud.data, &self.params.filter, &mut self.kept);
-        let surface = &self.params.surface;
-        surface::mark(&layout, &cloud.data, surface, threshold, &mut self.kept);
+        let (surface, min_range) = (&self.params.surface, self.params.filter.min_range);
+        surface::mark(
+            &layout,
+            &cloud.data,
+            surface,
+            (threshold, min_range),
+            &mut self.kept,
+        );
         self.out.stats = stats;
         self.out.threshold = threshold;
         let kept = std::mem::take(&mut self.kept);

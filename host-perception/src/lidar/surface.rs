@@ -29,6 +29,11 @@ pub struct SurfaceParams {
     /// metres: well under the 0.2–0.3 m a vest stands in front of a wall it leans on,
     /// above the sagitta of a roof and the LiDAR's range noise (≈ 1–3 cm).
     pub tolerance_m: f32,
+    /// Points within this horizontal distance of the tracked person are never set aside,
+    /// metres: the person who holds their arms out, or carries a pipe, beside the
+    /// stripes looks like a surface to the test, and must not be lost for it (a walking
+    /// person moves 0.15 m a scan).
+    pub track_gate_m: f32,
 }
 
 impl Default for SurfaceParams {
@@ -38,6 +43,7 @@ impl Default for SurfaceParams {
             gap_m: 0.25,
             window_m: 0.25,
             tolerance_m: 0.08,
+            track_gate_m: 0.8,
         }
     }
 }
@@ -50,13 +56,14 @@ const MIN_SIDE: usize = 2;
 /// Marks the kept points (`on_surface`) whose run in their row lies on the line between
 /// the non-reflective returns on either side. `kept` holds the points of `data` with
 /// their indices, in row-major order, as [`super::filter::filter`] leaves them;
-/// `threshold` is the value at and above which a point is reflective. An unorganized
-/// cloud (one row) is left unmarked. Returns the points marked.
+/// `filter` gives the value at and above which a point is reflective (`threshold`) and
+/// the nearest range a side return may have (nearer ones are the robot's own body). An
+/// unorganized cloud (one row) is left unmarked. Returns the points marked.
 pub fn mark(
     layout: &CloudLayout,
     data: &[u8],
     params: &SurfaceParams,
-    threshold: f32,
+    filter: (f32, f32),
     kept: &mut [KeptPoint],
 ) -> u32 {
     if !params.enabled || layout.height < 2 || layout.width < 8 {
@@ -66,7 +73,7 @@ pub fn mark(
     let mut start = 0;
     while start < kept.len() {
         let end = run_end(kept, start, layout.width);
-        if on_surface(layout, data, params, threshold, &kept[start..end]) {
+        if on_surface(layout, data, params, filter, &kept[start..end]) {
             for p in &mut kept[start..end] {
                 p.on_surface = true;
             }
@@ -97,7 +104,7 @@ fn on_surface(
     layout: &CloudLayout,
     data: &[u8],
     params: &SurfaceParams,
-    threshold: f32,
+    filter: (f32, f32),
     run: &[KeptPoint],
 ) -> bool {
     let (Some(first), Some(last)) = (run.first(), run.last()) else {
@@ -123,7 +130,7 @@ fn on_surface(
             let off = (gap + k) as isize * step;
             (from as isize + off).rem_euclid(w as isize) as usize
         });
-        side_mean(layout, data, threshold, row, cols)
+        side_mean(layout, data, filter, row, cols)
     };
     let (Some(l), Some(r)) = (side(c0, -1), side(c1, 1)) else {
         return false;
@@ -131,12 +138,12 @@ fn on_surface(
     distance_to_segment(m, l, r).is_some_and(|d| d <= params.tolerance_m)
 }
 
-/// Mean of the valid non-reflective returns of `row` at `cols`, if at least
-/// [`MIN_SIDE`] of them are.
+/// Mean of the valid non-reflective returns of `row` at `cols` beyond `min_range`, if
+/// at least [`MIN_SIDE`] of them are.
 fn side_mean(
     layout: &CloudLayout,
     data: &[u8],
-    threshold: f32,
+    (threshold, min_range): (f32, f32),
     row: usize,
     cols: impl Iterator<Item = usize>,
 ) -> Option<[f32; 3]> {
@@ -149,7 +156,8 @@ fn side_mean(
         let p = [layout.x.read(b), layout.y.read(b), layout.z.read(b)];
         let v = layout.value.read(b);
         let finite = p.iter().all(|c| c.is_finite()) && v.is_finite();
-        if !finite || v >= threshold || p == [0.0; 3] {
+        let near = p[0] * p[0] + p[1] * p[1] + p[2] * p[2] < min_range * min_range;
+        if !finite || v >= threshold || p == [0.0; 3] || near {
             continue;
         }
         for (s, c) in sum.iter_mut().zip(p) {
@@ -210,6 +218,14 @@ mod tests {
             r: f32,
             bands: (f32, f32),
         },
+        /// Arms held out either side of the person: non-reflective boards `x = at`,
+        /// `inner <= |y| <= outer`, at heights `zs`.
+        Arms {
+            at: f32,
+            inner: f32,
+            outer: f32,
+            zs: (f32, f32),
+        },
     }
 
     /// One hit: range and reflectivity.
@@ -240,6 +256,20 @@ mod tests {
                             (x - x0).abs() <= half && (y - y0).abs() <= half
                         });
                         take(s, if lit { 250 } else { 20 });
+                    }
+                }
+                Thing::Arms {
+                    at,
+                    inner,
+                    outer,
+                    zs,
+                } => {
+                    if d[0] > 1e-6 {
+                        let s = at / d[0];
+                        let (y, z) = (s * d[1], s * d[2]);
+                        if (inner..=outer).contains(&y.abs()) && (zs.0..=zs.1).contains(&z) {
+                            take(s, 15);
+                        }
                     }
                 }
                 Thing::Person { c, r, bands } => {
@@ -300,7 +330,13 @@ mod tests {
         let l = CloudLayout::of(&c, "reflectivity").unwrap();
         let mut kept = Vec::new();
         let (_, threshold) = filter(&l, &c.data, &FilterParams::default(), &mut kept);
-        let n = mark(&l, &c.data, &SurfaceParams::default(), threshold, &mut kept);
+        let n = mark(
+            &l,
+            &c.data,
+            &SurfaceParams::default(),
+            (threshold, 0.3),
+            &mut kept,
+        );
         assert_eq!(n as usize, kept.iter().filter(|p| p.on_surface).count());
         (kept.len(), n)
     }
@@ -367,6 +403,21 @@ mod tests {
     }
 
     #[test]
+    fn arms_held_out_beside_the_stripes_look_like_a_surface() {
+        // Why the fusion node never sets aside points near the tracked person
+        // (`track_gate_m`): arms (or a carried pipe) level with the stripes, 0.7 m to
+        // either side, at the stripes' depth, pass the test on the stripes' rows.
+        let arms = Thing::Arms {
+            at: 2.85,
+            inner: 0.2,
+            outer: 0.8,
+            zs: (-0.4, 0.2),
+        };
+        let (kept, n) = marked(&[person(3.0), arms]);
+        assert!(kept >= 4 && n > 0, "{n} of {kept} marked");
+    }
+
+    #[test]
     fn an_unorganized_cloud_is_left_unmarked() {
         let mut c = render(&[sign_on_wall(3.0)]);
         c.width *= c.height;
@@ -377,7 +428,7 @@ mod tests {
         let (_, t) = filter(&l, &c.data, &FilterParams::default(), &mut kept);
         assert!(!kept.is_empty());
         assert_eq!(
-            mark(&l, &c.data, &SurfaceParams::default(), t, &mut kept),
+            mark(&l, &c.data, &SurfaceParams::default(), (t, 0.3), &mut kept),
             0
         );
     }
