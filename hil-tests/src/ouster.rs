@@ -44,7 +44,8 @@ pub const SIM_FIRMWARE: &str = "v3.1.0";
 /// to whole columns.
 const OS0_AZIMUTHS_DEG: [f64; 4] = [10.9, 3.6, -3.6, -10.9];
 
-/// The simulated sensor's `pixel_shift_by_row`: [`OS0_AZIMUTHS_DEG`] in columns.
+/// The simulated sensor's `pixel_shift_by_row`: its beams' azimuth offsets (an OS0's
+/// four, ±10.9° and ±3.6°) in columns.
 pub fn sim_pixel_shifts(cfg: &LidarConfig) -> Vec<i32> {
     let w = f64::from(cfg.columns);
     (0..usize::from(cfg.channels))

@@ -2,15 +2,16 @@
 //! the safety checks of its scenario: no standoff violation while the person is slower
 //! than the robot can back away (and no closer than the standoff then, however often
 //! they outran it), no NaN command. Recall (0.8) and false targets (0) per run are
-//! checked by `--ignored` tests, known failures until a wall-reflector test exists.
+//! checked by `--ignored` tests (known failures), the sweep's with the shipped OS0-128.
 //!
-//! 50 seeds by default (`cargo test -p subtrack-hil --release --test sweep`, about
-//! 1.5 min; minutes of simulation, so ignored in debug builds); the longer sweep is
+//! 50 seeds by default, one run per core (`cargo test -p subtrack-hil --release --test
+//! sweep`, a few minutes; ignored in debug builds); the longer sweep is
 //! `SUBTRACK_SWEEP_SEEDS=1000 cargo test -p subtrack-hil --release --test sweep --
 //! --nocapture` (`SUBTRACK_SWEEP_FIRST` picks the first seed).
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use subtrack_hil::harness::{LogTarget, RunOutcome, SimOptions, run};
+use subtrack_hil::lidar::LidarConfig;
 use subtrack_hil::scenario;
 
 /// The checks that make a run safe; the others (recall, false targets) measure how
@@ -24,9 +25,10 @@ struct Failed {
     quality: Vec<String>,
 }
 
-/// Runs the seeds `SUBTRACK_SWEEP_FIRST..+SUBTRACK_SWEEP_SEEDS` (0..50 by default),
-/// prints the sweep's figures and returns every seed that failed a check.
-fn sweep() -> Vec<Failed> {
+/// Runs the seeds `SUBTRACK_SWEEP_FIRST..+SUBTRACK_SWEEP_SEEDS` (0..50 by default)
+/// with the scenarios' LiDAR, or `lidar` in its place, one run per core; prints the
+/// sweep's figures and returns every seed that failed a check.
+fn sweep(lidar: Option<LidarConfig>) -> Vec<Failed> {
     let n: u64 = std::env::var("SUBTRACK_SWEEP_SEEDS")
         .ok()
         .and_then(|s| s.parse().ok())
@@ -38,8 +40,7 @@ fn sweep() -> Vec<Failed> {
     let mut bad = Vec::new();
     let (mut min_d, mut sim_s, mut wall_s) = (f64::INFINITY, 0.0, 0.0);
     let (mut outrun, mut false_targets, mut min_recall) = (0, 0, f64::INFINITY);
-    for seed in first..first + n {
-        let out = run_seed(seed);
+    for (seed, out) in run_seeds(first..first + n, lidar.as_ref()) {
         let m = &out.metrics;
         min_d = min_d.min(m.min_distance_m);
         sim_s += m.sim_s;
@@ -69,8 +70,12 @@ fn sweep() -> Vec<Failed> {
     }
     let unsafe_runs = bad.iter().filter(|f| !f.safety.is_empty()).count();
     let poor_runs = bad.iter().filter(|f| !f.quality.is_empty()).count();
+    let mode = lidar.as_ref().map_or_else(
+        || "the scenarios' LiDAR".to_owned(),
+        |l| format!("OS0-{} {}x{}", l.channels, l.columns, l.rate_hz),
+    );
     println!(
-        "sweep: {n} seeds from {first}, {sim_s:.0} s simulated in {wall_s:.0} s, min distance {min_d:.2} m, \
+        "sweep ({mode}): {n} seeds from {first}, {sim_s:.0} s simulated in {wall_s:.0} s of runs, min distance {min_d:.2} m, \
          runs where the person outran the robot {outrun}; runs failing a safety check {unsafe_runs}; \
          lowest recall {min_recall:.3}, false-target cycles {false_targets}, runs failing recall or \
          false targets {poor_runs}"
@@ -86,7 +91,7 @@ fn sweep() -> Vec<Failed> {
 #[test]
 #[cfg_attr(debug_assertions, ignore = "minutes of simulation: run with --release")]
 fn random_routes_keep_the_standoff_and_never_command_nan() {
-    let bad: Vec<_> = sweep()
+    let bad: Vec<_> = sweep(None)
         .into_iter()
         .filter(|f| !f.safety.is_empty())
         .map(|f| (f.seed, f.safety))
@@ -94,14 +99,17 @@ fn random_routes_keep_the_standoff_and_never_command_nan() {
     assert!(bad.is_empty(), "(seed, failed safety checks): {bad:#?}");
 }
 
-/// Every check of every run, recall (0.8) and false targets (0) included: a known
-/// failure (docs/benchmarks.md, "Safety of the follower"): runs where a sign on the
-/// wall is acquired before the person (no wall-reflector test yet) have recall 0.
+/// Every check of every run, recall (0.8) and false targets (0) included, with the
+/// shipped robot's LiDAR (OS0-128, 1024 columns at 10 Hz: the configuration's): with the
+/// scenarios' OS0-32 the rings are 2.9° apart, 35 cm at 7 m, and the vest's 5 cm bands
+/// fall between them beyond about 3 m, so a robot that drops behind loses the person
+/// for want of resolution (recall 0.25 where the OS0-128 gives 0.99 on the same seed).
+/// A known failure (docs/benchmarks.md, "Safety of the follower").
 #[test]
 #[ignore = "known failure: recall and false targets per run (docs/benchmarks.md, issue 16); \
-            run with --ignored"]
+            run with --ignored (minutes per core)"]
 fn random_routes_meet_recall_and_false_target_thresholds() {
-    let bad: Vec<_> = sweep()
+    let bad: Vec<_> = sweep(Some(LidarConfig::os0(128, 1024, 10.0)))
         .into_iter()
         .map(|f| (f.seed, f.safety, f.quality))
         .collect();
@@ -111,9 +119,45 @@ fn random_routes_meet_recall_and_false_target_thresholds() {
     );
 }
 
+/// The runs of `seeds`, on every core (one run per thread), in seed order.
+fn run_seeds(seeds: std::ops::Range<u64>, lidar: Option<&LidarConfig>) -> Vec<(u64, RunOutcome)> {
+    let threads = std::thread::available_parallelism().map_or(1, usize::from);
+    let next = std::sync::atomic::AtomicU64::new(seeds.start);
+    let mut all: Vec<(u64, RunOutcome)> = std::thread::scope(|s| {
+        let workers: Vec<_> = (0..threads)
+            .map(|_| {
+                s.spawn(|| {
+                    let mut mine = Vec::new();
+                    loop {
+                        let seed = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        if seed >= seeds.end {
+                            return mine;
+                        }
+                        mine.push((seed, run_seed_with(seed, lidar)));
+                    }
+                })
+            })
+            .collect();
+        workers
+            .into_iter()
+            .flat_map(|w| w.join().unwrap())
+            .collect()
+    });
+    all.sort_by_key(|(seed, _)| *seed);
+    all
+}
+
 /// One seed's run, as `subtrack sim --scenario sweep-N --seed N` makes it.
 fn run_seed(seed: u64) -> RunOutcome {
-    let scn = scenario::sweep(seed);
+    run_seed_with(seed, None)
+}
+
+/// One seed's run, with `lidar` in place of the scenarios' LiDAR if given.
+fn run_seed_with(seed: u64, lidar: Option<&LidarConfig>) -> RunOutcome {
+    let mut scn = scenario::sweep(seed);
+    if let Some(l) = lidar {
+        scn.lidar = *l;
+    }
     run(
         &scn,
         &SimOptions {
