@@ -22,7 +22,8 @@ fn dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures")
 }
 
-fn replay(bytes: &[u8], cfg: &ReplayConfig) -> (Summary, Vec<(u64, [f64; 3])>) {
+/// The summary and the output file of a replay of `bytes`.
+fn replay_output(bytes: &[u8], cfg: &ReplayConfig) -> (Summary, Vec<u8>) {
     let (s, out) = replay_with(
         Cursor::new(bytes),
         bytes.len() as u64,
@@ -32,7 +33,11 @@ fn replay(bytes: &[u8], cfg: &ReplayConfig) -> (Summary, Vec<(u64, [f64; 3])>) {
         NmpcController::new(NmpcParams::default()).unwrap(),
     )
     .unwrap();
-    let out = out.into_inner();
+    (s, out.into_inner())
+}
+
+fn replay(bytes: &[u8], cfg: &ReplayConfig) -> (Summary, Vec<(u64, [f64; 3])>) {
+    let (s, out) = replay_output(bytes, cfg);
     let mut v = Vec::new();
     for m in mcap::MessageStream::new(&out).unwrap() {
         let m = m.unwrap();
@@ -209,16 +214,7 @@ fn the_camera_is_placed_by_the_logs_transforms_over_a_wrong_configured_mount() {
 
 /// The replay output's `/tf_static` transforms: (parent, child, translation, yaw).
 fn output_statics(bytes: &[u8], cfg: &ReplayConfig) -> Vec<(String, String, [f64; 3], f64)> {
-    let (_, out) = replay_with(
-        Cursor::new(bytes),
-        bytes.len() as u64,
-        Cursor::new(Vec::new()),
-        cfg,
-        PacketDetector::default(),
-        NmpcController::new(NmpcParams::default()).unwrap(),
-    )
-    .unwrap();
-    let out = out.into_inner();
+    let (_, out) = replay_output(bytes, cfg);
     let mut v = Vec::new();
     for m in mcap::MessageStream::new(&out).unwrap() {
         let m = m.unwrap();
