@@ -212,23 +212,29 @@ pinned_seed!(
     seed_345_keeps_the_standoff,
     seed_345_meets_every_check,
     345,
-    "known failure: a sign is acquired, recall 0, 76 false-target cycles (issue 16)"
+    "known failure: recall 0, 58 false-target cycles (76 before the wall-reflector test) (issue 16)"
 );
 pinned_seed!(
     seed_651_keeps_the_standoff,
     seed_651_meets_every_check,
     651,
-    "known failure: recall 0.762 against 0.8 (issue 16)"
+    "known failure: recall 0.708 against 0.8 (0.762 before the wall-reflector test) (issue 16)"
 );
 pinned_seed!(
     seed_731_keeps_the_standoff_from_a_person_no_sensor_sees,
     seed_731_meets_every_check,
     731,
-    "known failure: the wall sign is acquired, recall 0, 265 false-target cycles (issue 16)"
+    "known failure: recall 0.623 against 0.8, 0 false-target cycles (before the wall-reflector test: recall 0, 265) (issue 16)"
 );
-pinned_seed!(
-    seed_858_keeps_the_standoff_from_a_person_no_sensor_sees,
-    seed_858_meets_every_check,
-    858,
-    "known failure: the wall sign is acquired, recall 0, 261 false-target cycles (issue 16)"
-);
+/// Seed 858 meets every check since the wall-reflector test (the wall sign it drove at
+/// is set aside; before: recall 0, 261 false-target cycles), its safety checks included.
+#[test]
+#[cfg_attr(
+    debug_assertions,
+    ignore = "a minute of simulation: run with --release"
+)]
+fn seed_858_keeps_the_standoff_from_a_person_no_sensor_sees_and_meets_every_check() {
+    let out = run_seed(858);
+    let failed = failed_checks(&out);
+    assert!(failed.is_empty(), "seed 858: {failed:#?}");
+}
